@@ -1,0 +1,46 @@
+"""Errors as values: a recipe path, a message and a hint, printed by the CLI and asserted by tests."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a recipe or plugin, located by a dotted recipe path."""
+
+    path: str
+    message: str
+    hint: str = ""
+
+    def __str__(self) -> str:
+        text = f"{self.path}: {self.message}" if self.path else self.message
+        return f"{text}\n  hint: {self.hint}" if self.hint else text
+
+
+class PyfuError(Exception):
+    """Base of the errors the CLI reports as one clear message with exit status 2."""
+
+
+class SpecError(PyfuError):
+    """Raised by a plugin's static side when it cannot accept the given input spec."""
+
+
+class RecipeError(PyfuError):
+    """A recipe that cannot be loaded or validated; carries every problem found."""
+
+    def __init__(self, problems: list[Problem] | Problem, source: str = "") -> None:
+        self.problems = [problems] if isinstance(problems, Problem) else list(problems)
+        self.source = source
+        head = f"recipe {source}" if source else "recipe"
+        lines = [f"{head} is invalid ({len(self.problems)} problem(s)):"]
+        lines += [f"- {p}" for p in self.problems]
+        super().__init__("\n".join(lines))
+
+
+class PluginError(PyfuError):
+    """A plugin that cannot be found, loaded or used; the message names the plugin."""
+
+
+class DataError(PyfuError):
+    """Bad input data; the message names the file at fault."""

@@ -1,0 +1,132 @@
+"""The four plugin kinds and their contracts.
+
+A plugin is a class with a static side (``output_spec``: pure, cheap, no tensors) and a
+runtime side (``build``: an ``nn.Module`` whose forward returns exactly what the static
+side promised). Parameters are a pydantic model that rejects unknown keys. The resolver
+validates recipes with the static side only; the conformance kit checks the promise.
+
+Contracts, per kind (shapes are ``B x C x H x W``; strides relative to the module input,
+sizes by the ceil rule of :mod:`pyfu_registry.specs`):
+
+* ``lidar_backbone``: input range image ``B x 5 x H x W`` (range, x, y, z, remission,
+  normalised). Forward returns :class:`BackboneFeatures`.
+* ``camera_backbone``: input image ``B x 3 x H x W`` (ImageNet-normalised RGB). Forward
+  returns :class:`BackboneFeatures`.
+* ``fusion_block``: input ``B x in x h x w`` on a range-view grid; forward returns
+  ``B x out x h x w`` (same resolution).
+* ``head``: input a list of fused pyramid tensors (fine to coarse) on the overlap crop;
+  forward returns one tensor with the spec's channels at the finest level's resolution.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import ClassVar, Generic, NamedTuple, TypeVar
+
+import torch
+from pydantic import BaseModel, ConfigDict
+from torch import nn
+
+from .specs import BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec
+
+#: Version of the plugin API this core implements; plugins declare the one they target.
+PLUGIN_API_VERSION = 1
+
+KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
+
+
+class PluginParams(BaseModel):
+    """Base of every plugin's parameter model: unknown keys are an error, values are checked."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+P = TypeVar("P", bound=PluginParams)
+
+
+class BackboneFeatures(NamedTuple):
+    """Backbone forward result: encoder taps (fine to coarse), decoder features, own logits."""
+
+    pyramid: tuple[torch.Tensor, ...]
+    final: torch.Tensor
+    logits: torch.Tensor
+
+
+class Plugin(ABC, Generic[P]):
+    """Common metadata of all plugin kinds.
+
+    Subclasses set ``name``, ``summary`` and ``Params``; ``kind`` comes from the kind base.
+    Instances are stateless: the registry creates one per class.
+    """
+
+    kind: ClassVar[str]
+    name: ClassVar[str]
+    summary: ClassVar[str] = ""
+    Params: ClassVar[type[PluginParams]] = PluginParams
+    api_version: ClassVar[int] = PLUGIN_API_VERSION
+
+    def parse_params(self, raw: dict | PluginParams | None) -> P:
+        """Validate raw recipe parameters into this plugin's ``Params`` (raises pydantic errors)."""
+        if isinstance(raw, self.Params):
+            return raw  # type: ignore[return-value]
+        return self.Params.model_validate(raw or {})  # type: ignore[return-value]
+
+
+class BackbonePlugin(Plugin[P]):
+    """A backbone: image in, pyramid taps + decoder features + own logits out."""
+
+    @abstractmethod
+    def output_spec(self, params: P, input_spec: BackboneInput) -> BackboneSpec:
+        """Channels and strides of every output for this input; no tensors."""
+
+    @abstractmethod
+    def build(self, params: P, input_spec: BackboneInput) -> nn.Module:
+        """The module; ``forward(x) -> BackboneFeatures`` matching ``output_spec``."""
+
+
+class LidarBackbone(BackbonePlugin[P]):
+    """Lidar backbone on the 5-channel range image (range, x, y, z, remission)."""
+
+    kind: ClassVar[str] = "lidar_backbone"
+
+
+class CameraBackbone(BackbonePlugin[P]):
+    """Camera backbone on the RGB image."""
+
+    kind: ClassVar[str] = "camera_backbone"
+
+
+class FusionBlock(Plugin[P]):
+    """Learned fusion after concatenation: ``in`` channels to ``out``, same resolution."""
+
+    kind: ClassVar[str] = "fusion_block"
+
+    def output_spec(self, params: P, input_spec: FusionBlockInput) -> FeatureSpec:
+        """A fusion block keeps the grid and emits ``out_channels`` (override only to refuse)."""
+        return FeatureSpec(input_spec.out_channels, input_spec.features.stride)
+
+    @abstractmethod
+    def build(self, params: P, input_spec: FusionBlockInput) -> nn.Module:
+        """The module; ``forward(x: B x in x h x w) -> B x out x h x w``."""
+
+
+class Head(Plugin[P]):
+    """Semantic aggregation of the fused pyramid into one feature map at the finest level."""
+
+    kind: ClassVar[str] = "head"
+
+    @abstractmethod
+    def output_spec(self, params: P, input_spec: HeadInput) -> HeadSpec:
+        """Feature channels at the finest stride, and whether late fusion is requested."""
+
+    @abstractmethod
+    def build(self, params: P, input_spec: HeadInput) -> nn.Module:
+        """The module; ``forward(pyramid: list[Tensor]) -> Tensor`` matching ``output_spec``."""
+
+
+KIND_BASES: dict[str, type[Plugin]] = {
+    "lidar_backbone": LidarBackbone,
+    "camera_backbone": CameraBackbone,
+    "fusion_block": FusionBlock,
+    "head": Head,
+}

@@ -1,0 +1,85 @@
+"""Recipe schema: a recipe is data (safe YAML) naming registered plugins, never import paths.
+
+Plugin parameters stay raw dicts here; the validator checks them against each plugin's own
+pydantic model, so errors name the recipe path (``model.fusion.levels[1].block.params``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import Field, field_validator
+
+from ..data.config import DataConfig, Section
+from ..train.config import TrainConfig
+
+
+class PluginRef(Section):
+    """A registered plugin by name (or ``dist:name``) and its parameters."""
+
+    name: str
+    params: dict[str, Any] = {}
+
+    @field_validator("name")
+    @classmethod
+    def _no_import_paths(cls, value: str) -> str:
+        if "/" in value or "." in value.split(":")[-1] or value.count(":") > 1:
+            raise ValueError(f"{value!r} is not a plugin name: recipes name registered plugins, never import paths")
+        return value
+
+
+class BackboneRef(PluginRef):
+    """A backbone plugin, optionally with a local checkpoint to load (never a URL)."""
+
+    checkpoint: str | None = None
+    num_classes: int | None = Field(None, ge=1)
+
+    @field_validator("checkpoint")
+    @classmethod
+    def _local_only(cls, value: str | None) -> str | None:
+        if value and "://" in value:
+            raise ValueError("checkpoints are local file paths; nothing is downloaded")
+        return value
+
+
+class LevelConfig(Section):
+    """One Pyramid Fusion Backbone level: output grid on the crop and the fusion block."""
+
+    grid_stride: tuple[int, int]
+    block: PluginRef = PluginRef(name="irb")
+
+
+class FusionConfig(Section):
+    """The Pyramid Fusion Backbone: one fusion module per level, then two-way aggregation."""
+
+    channels: int = Field(128, ge=1)
+    levels: list[LevelConfig]
+
+
+class LateFusionConfig(Section):
+    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final)."""
+
+    block: PluginRef = PluginRef(name="irb")
+
+
+class ModelConfig(Section):
+    """The PyFu graph. Absent parts give the ablations: no ``fusion`` and no ``head`` is the
+    lidar backbone alone, or late fusion only when ``late_fusion`` is given."""
+
+    num_classes: int = Field(20, ge=2)
+    lidar_backbone: BackboneRef
+    camera_backbone: BackboneRef | None = None
+    fusion: FusionConfig | None = None
+    head: PluginRef | None = None
+    late_fusion: LateFusionConfig | None = None
+    checkpoint: str | None = None
+
+
+class Recipe(Section):
+    """A whole recipe: name, data, model and training stages."""
+
+    name: str = "unnamed"
+    description: str = ""
+    data: DataConfig = DataConfig()
+    model: ModelConfig
+    train: TrainConfig = TrainConfig()
