@@ -1,0 +1,253 @@
+"""Plugin discovery through the ``pyfu.plugins`` entry-point group, on pluggy.
+
+Every plugin, built-in or third-party, arrives the same way: an installed distribution
+declares an entry point naming a module, the module implements the ``pyfu_plugins`` hook
+(:mod:`pyfu_registry.hookspecs`) and returns plugin classes. A module that fails to import,
+a class that breaks the interface or targets another API version is recorded as broken and
+the rest still load; two distributions registering one ``(kind, name)`` are a conflict that
+a qualified name ``dist:name`` resolves; names listed in ``PYFU_DISABLE_PLUGINS`` (or the
+CLI's ``--disable-plugin``) are skipped.
+"""
+
+from __future__ import annotations
+
+import difflib
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from importlib import metadata
+from types import ModuleType
+
+import pluggy
+
+from . import hookspecs
+from .errors import PluginError
+from .interfaces import KIND_BASES, KINDS, PLUGIN_API_VERSION, Plugin, PluginParams
+
+ENTRY_POINT_GROUP = "pyfu.plugins"
+DISABLE_ENV = "PYFU_DISABLE_PLUGINS"
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    """A loaded plugin with its provenance."""
+
+    kind: str
+    name: str
+    plugin: Plugin
+    distribution: str
+    version: str
+    module: str
+
+    @property
+    def qualified_name(self) -> str:
+        return f"{self.distribution}:{self.name}"
+
+    @property
+    def summary(self) -> str:
+        return self.plugin.summary
+
+
+@dataclass(frozen=True)
+class BrokenPlugin:
+    """An entry point or plugin class that could not be used, and why."""
+
+    entry_point: str
+    distribution: str
+    version: str
+    error: str
+
+    def __str__(self) -> str:
+        return f"{self.entry_point} (from {self.distribution} {self.version}): {self.error}"
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where a plugin module came from: its distribution and entry point."""
+
+    entry_point: str
+    distribution: str
+    version: str
+
+
+def disabled_from_env() -> frozenset[str]:
+    """Plugin names (or ``dist:name``) listed in ``PYFU_DISABLE_PLUGINS``, comma-separated."""
+    return frozenset(n.strip() for n in os.environ.get(DISABLE_ENV, "").split(",") if n.strip())
+
+
+@dataclass
+class Registry:
+    """Loaded plugins by ``(kind, name)``, with the broken, disabled and conflicting ones."""
+
+    disabled_names: frozenset[str] = frozenset()
+    plugins: dict[tuple[str, str], list[PluginInfo]] = field(default_factory=dict)
+    broken: list[BrokenPlugin] = field(default_factory=list)
+    disabled: list[PluginInfo] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self._manager = pluggy.PluginManager(hookspecs.PROJECT)
+        self._manager.add_hookspecs(hookspecs)
+        self._sources: dict[str, Source] = {}
+
+    # -- loading ---------------------------------------------------------------
+    @classmethod
+    def discover(cls, disabled: Iterable[str] | None = None) -> Registry:
+        """Load every ``pyfu.plugins`` entry point of the installed distributions."""
+        registry = cls(frozenset(disabled) if disabled is not None else disabled_from_env())
+        for entry_point in sorted(metadata.entry_points(group=ENTRY_POINT_GROUP), key=lambda e: e.name):
+            registry.load_entry_point(entry_point)
+        return registry
+
+    def load_entry_point(self, entry_point: metadata.EntryPoint) -> None:
+        """Import one entry point's module and register its plugins; failures are recorded."""
+        dist = entry_point.dist
+        source = Source(
+            entry_point=f"{entry_point.name} = {entry_point.value}",
+            distribution=dist.metadata["Name"] if dist else "unknown",
+            version=dist.version if dist else "unknown",
+        )
+        try:
+            module = entry_point.load()
+        except Exception as error:  # noqa: BLE001 - isolation: one broken plugin must not stop the rest
+            self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
+                                            f"import failed: {type(error).__name__}: {error}"))
+            return
+        self.register_module(module, source)
+
+    def register_module(self, module: ModuleType | object, source: Source) -> None:
+        """Register a module implementing the ``pyfu_plugins`` hook under ``source``."""
+        plugin_name = f"{source.distribution}:{source.entry_point}"
+        if self._manager.is_registered(module) or self._manager.has_plugin(plugin_name):
+            return
+        try:
+            self._manager.register(module, name=plugin_name)
+        except Exception as error:  # noqa: BLE001 - pluggy validates the hook implementation
+            self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
+                                            f"invalid hook implementation: {error}"))
+            return
+        self._sources[plugin_name] = source
+        impls = [i for i in self._manager.hook.pyfu_plugins.get_hookimpls() if i.plugin_name == plugin_name]
+        if not impls:
+            self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
+                                            "module does not implement the pyfu_plugins hook"))
+            return
+        for impl in impls:
+            try:
+                classes = list(impl.function())
+            except Exception as error:  # noqa: BLE001
+                self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
+                                                f"pyfu_plugins() raised {type(error).__name__}: {error}"))
+                continue
+            for plugin_class in classes:
+                self._add_class(plugin_class, source, getattr(module, "__name__", str(module)))
+
+    def _add_class(self, plugin_class: type, source: Source, module_name: str) -> None:
+        problem = interface_problem(plugin_class)
+        if problem:
+            label = f"{source.entry_point} [{getattr(plugin_class, '__name__', plugin_class)}]"
+            self.broken.append(BrokenPlugin(label, source.distribution, source.version, problem))
+            return
+        info = PluginInfo(plugin_class.kind, plugin_class.name, plugin_class(), source.distribution,
+                          source.version, module_name)
+        if {info.name, info.qualified_name} & self.disabled_names:
+            self.disabled.append(info)
+            return
+        self.plugins.setdefault((info.kind, info.name), []).append(info)
+
+    # -- queries ---------------------------------------------------------------
+    def get(self, kind: str, name: str) -> PluginInfo:
+        """The plugin registered as ``(kind, name)``; ``name`` may be qualified as ``dist:name``."""
+        if kind not in KINDS:
+            raise PluginError(f"unknown plugin kind {kind!r}; kinds are {', '.join(KINDS)}")
+        dist, _, bare = name.rpartition(":")
+        candidates = self.plugins.get((kind, bare), [])
+        if dist:
+            candidates = [c for c in candidates if c.distribution == dist]
+        if len(candidates) == 1:
+            return candidates[0]
+        if len(candidates) > 1:
+            both = " and ".join(f"{c.qualified_name} ({c.module})" for c in candidates)
+            raise PluginError(f"{kind} {bare!r} is registered by more than one distribution: {both}; "
+                              f"pick one with a qualified name, e.g. {candidates[0].qualified_name!r}")
+        raise PluginError(self._unknown_message(kind, name))
+
+    def _unknown_message(self, kind: str, name: str) -> str:
+        bare = name.rpartition(":")[2]
+        for info in self.disabled:
+            if info.kind == kind and info.name == bare:
+                return f"{kind} {name!r} is disabled (by {DISABLE_ENV} or --disable-plugin)"
+        for broken in self.broken:
+            if broken.entry_point.split(" ")[0] == bare:
+                return f"{kind} {name!r} failed to load: {broken}"
+        message = f"no {kind} named {name!r}"
+        close = difflib.get_close_matches(bare, self.names(kind), n=3, cutoff=0.5)
+        if close:
+            message += f"; did you mean {' or '.join(repr(c) for c in close)}?"
+        elif self.names(kind):
+            message += f"; registered: {', '.join(self.names(kind))}"
+        return message
+
+    def names(self, kind: str | None = None) -> list[str]:
+        """Registered plugin names of ``kind`` (all kinds when None), sorted."""
+        return sorted({n for (k, n) in self.plugins if kind is None or k == kind})
+
+    def all(self, kind: str | None = None) -> list[PluginInfo]:
+        """Every usable plugin (each conflicting candidate included), sorted by kind and name."""
+        found = [i for (k, _), infos in self.plugins.items() if kind is None or k == kind for i in infos]
+        return sorted(found, key=lambda i: (KINDS.index(i.kind), i.name, i.distribution))
+
+    def find(self, name: str) -> list[PluginInfo]:
+        """Plugins of any kind whose name (or ``dist:name``) is ``name``."""
+        dist, _, bare = name.rpartition(":")
+        return [i for i in self.all() if i.name == bare and (not dist or i.distribution == dist)]
+
+    def conflicts(self) -> dict[tuple[str, str], list[PluginInfo]]:
+        """``(kind, name)`` pairs registered by more than one distribution."""
+        return {key: infos for key, infos in self.plugins.items() if len(infos) > 1}
+
+    def distributions(self) -> dict[str, str]:
+        """Distribution name → version for every distribution that provided a usable plugin."""
+        return {i.distribution: i.version for i in self.all()}
+
+
+def interface_problem(plugin_class: object) -> str:
+    """Why a class cannot be a plugin (empty when it can): kind, name, params, API version."""
+    if not isinstance(plugin_class, type) or not issubclass(plugin_class, Plugin):
+        return f"{plugin_class!r} is not a subclass of a pyfu_registry.interfaces kind"
+    kind = getattr(plugin_class, "kind", None)
+    if kind not in KIND_BASES or not issubclass(plugin_class, KIND_BASES[kind]):
+        return f"{plugin_class.__name__} does not derive from one of {', '.join(KINDS)}"
+    if not isinstance(getattr(plugin_class, "name", None), str) or not plugin_class.name.isidentifier():
+        return f"{plugin_class.__name__}.name must be an identifier, got {getattr(plugin_class, 'name', None)!r}"
+    if getattr(plugin_class, "__abstractmethods__", None):
+        return f"{plugin_class.__name__} leaves abstract methods unimplemented: {', '.join(sorted(plugin_class.__abstractmethods__))}"
+    params = getattr(plugin_class, "Params", None)
+    if not (isinstance(params, type) and issubclass(params, PluginParams)):
+        return f"{plugin_class.__name__}.Params must subclass pyfu_registry.interfaces.PluginParams"
+    if params.model_config.get("extra") != "forbid":
+        return f"{plugin_class.__name__}.Params must reject unknown keys (extra='forbid')"
+    if plugin_class.api_version != PLUGIN_API_VERSION:
+        return (f"targets plugin API version {plugin_class.api_version}, this pyfu-registry implements "
+                f"version {PLUGIN_API_VERSION}; update the plugin or install a matching pyfu-registry")
+    return ""
+
+
+_REGISTRY: dict[frozenset[str], Registry] = {}
+
+
+def get_registry() -> Registry:
+    """The process-wide registry of installed plugins (discovered once per disabled set)."""
+    disabled = disabled_from_env()
+    if disabled not in _REGISTRY:
+        _REGISTRY[disabled] = Registry.discover(disabled)
+    return _REGISTRY[disabled]
+
+
+def reset_registry() -> None:
+    """Forget the discovered registry (after installing or uninstalling a plugin)."""
+    _REGISTRY.clear()
+
+
+def plugin_versions() -> dict[str, str]:
+    """Qualified plugin name → distribution version, for checkpoint metadata."""
+    return {i.qualified_name: i.version for i in get_registry().all()}
