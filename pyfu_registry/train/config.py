@@ -1,28 +1,45 @@
-"""The ``train`` section of a recipe: the stages to run and how each one is optimised."""
+"""The ``train`` section of a recipe: the stages to run and how each one is optimised.
+
+A stage trains one part of the PyFu graph (paper §IV-A): ``lidar`` (the lidar backbone on its
+own logits), ``camera`` (the camera backbone on camera labels) and ``fusion`` (both backbones
+frozen, the fusion network trained on the overlap crop). Each stage writes
+``<out_dir>/<stage>/checkpoint.pt``; the next stage starts from the previous stage's checkpoint
+(or ``init_from``) and loads it strictly.
+"""
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from ..data.config import Section
 
+StageName = Literal["lidar", "camera", "fusion"]
+
 
 class OptimizerConfig(Section):
-    """SGD (momentum) or Adam, with weight decay; learning rate decays by the poly schedule."""
+    """SGD (momentum) or Adam, with weight decay; learning rate decays by the poly schedule
+    ``lr_i = lr * (1 - i / i_max) ** poly_power`` per iteration."""
 
     name: Literal["sgd", "adam"] = "sgd"
     lr: float = Field(0.07, gt=0)
     momentum: float = Field(0.9, ge=0)
     weight_decay: float = Field(1e-4, ge=0)
-    poly_power: float = 0.9
+    poly_power: float = Field(0.9, ge=0)
 
 
 class StageConfig(Section):
-    """One training stage: ``lidar``, ``camera`` or ``fusion``."""
+    """One training stage: ``lidar``, ``camera`` or ``fusion``.
 
-    name: Literal["lidar", "camera", "fusion"]
+    Give ``iterations`` or ``epochs`` (not both). ``flip``/``crop``/``blur``/``rotation_deg`` are
+    the training augmentations handed to the data set. ``train_camera`` (fusion only) leaves the
+    camera backbone trainable at ``camera_lr``. ``init_from`` names a checkpoint file (or stage
+    folder) to start from instead of the previous stage's; ``strict_load: false`` tolerates
+    missing/unexpected keys in that hand-over.
+    """
+
+    name: StageName
     batch_size: int = Field(16, ge=1)
     iterations: int | None = Field(None, ge=1)
     epochs: int | None = Field(None, ge=1)
@@ -35,10 +52,31 @@ class StageConfig(Section):
     train_camera: bool = False
     camera_lr: float | None = Field(None, gt=0)
     strict_load: bool = True
+    init_from: str | None = None
+    class_weights: Literal["log_frequency", "none"] = "log_frequency"
+    checkpoint_every: int = Field(200, ge=1)
+    val_every: int | None = Field(None, ge=1)
+    val_batches: int | None = Field(None, ge=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> "StageConfig":
+        if self.iterations is not None and self.epochs is not None:
+            raise ValueError("give either iterations or epochs, not both")
+        if self.iterations is None and self.epochs is None:
+            raise ValueError("give iterations or epochs")
+        if self.name != "fusion" and (self.train_camera or self.camera_lr is not None):
+            raise ValueError("train_camera / camera_lr apply to the fusion stage only")
+        return self
 
 
 class TrainConfig(Section):
-    """Stages in order, precision, seed and output folder."""
+    """Stages in order, precision, seed and output folder.
+
+    ``precision``: ``fp32``; ``bf16`` (autocast on CPU or CUDA); ``fp16`` (CUDA autocast with a
+    gradient scaler; refused on CPU). ``device``: ``auto`` (CUDA when present), ``cpu``, ``cuda``
+    or ``cuda:N``; under ``torchrun`` each rank takes ``cuda:LOCAL_RANK``. ``progress`` shows a
+    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given.
+    """
 
     out_dir: str = "runs/default"
     seed: int = 0
@@ -46,4 +84,14 @@ class TrainConfig(Section):
     device: str = "auto"
     sync_batchnorm: bool = False
     log_every: int = Field(10, ge=1)
+    progress: bool = True
+    threads: int | None = Field(None, ge=1)
     stages: list[StageConfig] = []
+
+    @model_validator(mode="after")
+    def _unique_stages(self) -> "TrainConfig":
+        names = [s.name for s in self.stages]
+        duplicates = sorted({n for n in names if names.count(n) > 1})
+        if duplicates:
+            raise ValueError(f"stage(s) {duplicates} appear more than once; each stage has one folder")
+        return self
