@@ -1,0 +1,104 @@
+"""Lidar backbone ``efficientps_rv``: the paper's range-view EfficientPS (EfficientNet-B1 encoder).
+
+Architecture (paper §III-A, DESIGN §5), stage numbering of ``_torchvision_encoders``
+(stage ``i`` = torchvision ``efficientnet_b1().features[i]``; EfficientNet paper Table 1
+stage ``i + 1``):
+
+* encoder: torchvision EfficientNet-B1 (``width_mult`` 1.0, ``depth_mult`` 1.1) with a
+  ``in_channels``-channel stem (5 for range, x, y, z, remission); B1 downsamples in the stem
+  and in the first block of stages 2, 3, 4 and 6; the first two of these (stem, stage 2) get
+  stride (1, 2), so stages 3, 4, 6 sit at (2, 8), (4, 16), (8, 32) -- the taps DESIGN §4
+  builds the fusion grids on. Truncated after stage 6 (stage 7, the 1x1 conv, pooling and
+  classifier removed: the paper's "last three stages").
+* ``pyramid``: the raw encoder outputs of stages 3, 4, 6 (the paper hands "the computed
+  feature maps of stages three, four and six" to the Pyramid Fusion Backbone, not the FPN's).
+* decoder: two-way FPN over the same three taps (``fpn_channels``, 128 in the paper); EfficientPS
+  semantic head with LSFE on the two fine levels and one DPC on the coarse one (the DPC of
+  the removed level removed) and mismatch correction between levels.
+* ``final``: the semantic head's concatenated features (3 x ``head_channels`` at the finest tap's
+  stride); ``logits``: a 1x1 classifier on them, bilinearly upsampled to the input size.
+
+Where the paper is silent: SiLU and squeeze-excitation inside the encoder are kept as in
+torchvision; BatchNorm + leaky ReLU replaces in-place activated BN in the decoder. Another
+reading of "stages three, four and six" (Table 1 numbering) is ``taps: [2, 3, 5]`` with
+``horizontal_only: 1``, which gives taps at (2, 4), (4, 8), (8, 16).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from pydantic import Field, field_validator
+from torch import nn
+
+from pyfu_registry.hookspecs import hookimpl
+from pyfu_registry.interfaces import BackboneFeatures, LidarBackbone, PluginParams
+from pyfu_registry.layers import SemanticHead, TwoWayFPN
+from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec
+
+from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientnet_stages
+
+
+class EfficientPSRangeViewParams(PluginParams):
+    """Encoder multipliers (B1 by default; smaller for CPU tests), taps and decoder widths."""
+
+    width_mult: float = Field(1.0, gt=0)
+    depth_mult: float = Field(1.1, gt=0)
+    taps: tuple[int, int, int] = (3, 4, 6)
+    horizontal_only: int = Field(2, ge=0, le=5)
+    fpn_channels: int = Field(128, ge=1)
+    head_channels: int = Field(128, ge=1)
+    norm: EncoderNorm = "batch"
+    stochastic_depth: float = Field(0.2, ge=0, lt=1)
+
+    @field_validator("taps")
+    @classmethod
+    def _increasing(cls, taps: tuple[int, int, int]) -> tuple[int, int, int]:
+        if not (0 <= taps[0] < taps[1] < taps[2] <= 7):
+            raise ValueError(f"taps {taps} must be increasing EfficientNet stages in 0..7")
+        return taps
+
+
+class EfficientPSRangeViewNet(nn.Module):
+    """Encoder taps -> two-way FPN -> semantic head -> classifier; see the module docstring."""
+
+    def __init__(self, params: EfficientPSRangeViewParams, input_spec: BackboneInput) -> None:
+        super().__init__()
+        self.encoder = efficientnet_encoder(
+            params.width_mult, params.depth_mult, params.taps, in_channels=input_spec.channels,
+            horizontal_only=params.horizontal_only, norm=params.norm, stochastic_depth=params.stochastic_depth,
+        )
+        stages = efficientnet_stages(params.width_mult, params.depth_mult, params.horizontal_only)
+        tap_channels = [stages[t].channels for t in params.taps]
+        self.fpn = TwoWayFPN(tap_channels, params.fpn_channels, norm=params.norm)
+        self.head = SemanticHead([params.fpn_channels] * 3, params.head_channels, dpc_levels=1, norm=params.norm)
+        self.classifier = nn.Conv2d(self.head.out_channels, input_spec.num_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> BackboneFeatures:
+        taps = self.encoder(x)
+        final = self.head(self.fpn(taps))
+        logits = F.interpolate(self.classifier(final), size=x.shape[-2:], mode="bilinear", align_corners=False)
+        return BackboneFeatures(tuple(taps), final, logits)
+
+
+class EfficientPSRangeView(LidarBackbone[EfficientPSRangeViewParams]):
+    name = "efficientps_rv"
+    summary = "Range-view EfficientPS: EfficientNet-B1 (horizontal-only first downsamplings), 3-level FPN, semantic head"
+    Params = EfficientPSRangeViewParams
+
+    def output_spec(self, params: EfficientPSRangeViewParams, input_spec: BackboneInput) -> BackboneSpec:
+        stages = efficientnet_stages(params.width_mult, params.depth_mult, params.horizontal_only)
+        pyramid = tuple(FeatureSpec(stages[t].channels, stages[t].stride) for t in params.taps)
+        return BackboneSpec(
+            pyramid=pyramid,
+            final=FeatureSpec(3 * params.head_channels, pyramid[0].stride),
+            logits=FeatureSpec(input_spec.num_classes, (1, 1)),
+        )
+
+    def build(self, params: EfficientPSRangeViewParams, input_spec: BackboneInput) -> nn.Module:
+        return EfficientPSRangeViewNet(params, input_spec)
+
+
+@hookimpl
+def pyfu_plugins() -> list[type]:
+    return [EfficientPSRangeView]
