@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "recipe_cmd",
     "graph_cmd",
     "check_cmd",
+    "eval_labels_cmd",
 )
 
 EXIT_BAD_INPUT = 2
