@@ -57,9 +57,15 @@ class FusionConfig(Section):
 
 
 class LateFusionConfig(Section):
-    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final)."""
+    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final).
+
+    ``channels`` defaults to the PFB's channels; ``grid_stride`` is used only without a PFB
+    (late fusion alone), where it defaults to the lidar backbone's ``final`` stride.
+    """
 
     block: PluginRef = PluginRef(name="irb")
+    channels: int | None = Field(None, ge=1)
+    grid_stride: tuple[int, int] | None = None
 
 
 class ModelConfig(Section):

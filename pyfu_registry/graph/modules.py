@@ -1,0 +1,118 @@
+"""The PyFu modules the resolver assembles around the plugins: fusion module, Pyramid Fusion
+Backbone, the fusion network (PFB + head + late fusion + classifier) and the full model."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..geometry.resample import pool_mapping, resample_to_crop, sample_camera_features
+from ..interfaces import BackboneFeatures
+from ..layers import ConvNormAct, InvertedResidual, two_way_aggregate
+from ..specs import Crop, Stride
+
+
+class FusionModule(nn.Module):
+    """Paper Fig. 3: bring both inputs onto the crop grid, align the secondary one with an IRB,
+    concatenate (primary first) and apply the recipe's fusion block.
+
+    The primary input is range-view features (cropped and bilinearly resampled) or already on
+    the grid; the secondary is camera features (sampled through the projection mapping) or
+    range-view features (cropped and resampled, no transformation).
+    """
+
+    def __init__(self, block: nn.Module, crop: Crop, grid_stride: Stride, secondary_channels: int, channels: int,
+                 primary_stride: Stride | None, secondary_stride: Stride, secondary_is_camera: bool) -> None:
+        super().__init__()
+        self.crop, self.grid_stride = crop, tuple(grid_stride)
+        self.primary_stride, self.secondary_stride = primary_stride, tuple(secondary_stride)
+        self.secondary_is_camera = secondary_is_camera
+        self.align = InvertedResidual(secondary_channels, channels)
+        self.block = block
+
+    def forward(self, primary: torch.Tensor, secondary: torch.Tensor, mapping: torch.Tensor | None) -> torch.Tensor:
+        if self.primary_stride is not None:
+            primary = resample_to_crop(primary, self.primary_stride, self.crop, self.grid_stride)
+        if self.secondary_is_camera:
+            assert mapping is not None, "camera fusion needs the projection mapping"
+            secondary = sample_camera_features(secondary, mapping)
+        else:
+            secondary = resample_to_crop(secondary, self.secondary_stride, self.crop, self.grid_stride)
+        return self.block(torch.cat([primary, self.align(secondary)], dim=1))
+
+
+class PyramidFusionBackbone(nn.Module):
+    """One fusion module per level, then bottom-up + top-down aggregation, summed, 3x3 conv."""
+
+    def __init__(self, modules: list[FusionModule], channels: int) -> None:
+        super().__init__()
+        self.fusion_modules = nn.ModuleList(modules)
+        self.outputs = nn.ModuleList(ConvNormAct(channels, channels, 3) for _ in modules)
+
+    def forward(self, lidar_taps: tuple[torch.Tensor, ...], camera_taps: tuple[torch.Tensor, ...],
+                mappings: dict[Stride, torch.Tensor]) -> list[torch.Tensor]:
+        fused = [m(lidar_taps[k], camera_taps[k], mappings[m.grid_stride]) for k, m in enumerate(self.fusion_modules)]
+        return two_way_aggregate(fused, fused, self.outputs)
+
+
+class FusionNetwork(nn.Module):
+    """Everything trained in the fusion stage: PFB (optional), head, late fusion, classifier.
+
+    Returns class logits at stride (1, 1) of the overlap crop.
+    """
+
+    def __init__(self, crop: Crop, pfb: PyramidFusionBackbone | None, head: nn.Module | None,
+                 late_fusion: list[FusionModule], classifier_channels: int, num_classes: int) -> None:
+        super().__init__()
+        self.crop = crop
+        self.pfb, self.head = pfb, head
+        self.late_fusion = nn.ModuleList(late_fusion)
+        self.classifier = nn.Conv2d(classifier_channels, num_classes, 1)
+        grids = [m.grid_stride for m in (pfb.fusion_modules if pfb else [])] + [m.grid_stride for m in late_fusion]
+        self.grids: tuple[Stride, ...] = tuple(dict.fromkeys(grids))
+
+    def forward(self, lidar: BackboneFeatures, camera: BackboneFeatures, mapping: torch.Tensor) -> torch.Tensor:
+        mappings = {g: pool_mapping(mapping, g) for g in self.grids}
+        features = lidar.final
+        if self.pfb is not None:
+            features = self.head(self.pfb(lidar.pyramid, camera.pyramid, mappings))
+        for module, secondary in zip(self.late_fusion, (camera.final, lidar.final)):
+            features = module(features, secondary, mappings[module.grid_stride])
+        logits = self.classifier(features)
+        return F.interpolate(logits, size=self.crop.size, mode="bilinear", align_corners=False)
+
+
+class PyFuOutput(NamedTuple):
+    """Model outputs: fused logits on the crop (None without camera or fusion), the lidar
+    backbone's own logits on the full range view, the camera backbone's own logits."""
+
+    logits: torch.Tensor | None
+    lidar_logits: torch.Tensor
+    camera_logits: torch.Tensor | None
+
+
+class PyFuModel(nn.Module):
+    """Lidar backbone, camera backbone and fusion network; runs with the camera missing."""
+
+    def __init__(self, lidar_backbone: nn.Module, camera_backbone: nn.Module | None,
+                 fusion_network: FusionNetwork | None, crop: Crop, variant: str) -> None:
+        super().__init__()
+        self.lidar_backbone = lidar_backbone
+        self.camera_backbone = camera_backbone
+        self.fusion_network = fusion_network
+        self.crop = crop
+        self.variant = variant
+
+    def forward(self, range_image: torch.Tensor, camera_image: torch.Tensor | None = None,
+                mapping: torch.Tensor | None = None) -> PyFuOutput:
+        lidar = self.lidar_backbone(range_image)
+        if camera_image is None or self.camera_backbone is None:
+            return PyFuOutput(None, lidar.logits, None)
+        camera = self.camera_backbone(camera_image)
+        logits = None
+        if self.fusion_network is not None and mapping is not None:
+            logits = self.fusion_network(lidar, camera, mapping)
+        return PyFuOutput(logits, lidar.logits, camera.logits)

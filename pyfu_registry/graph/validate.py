@@ -1,0 +1,340 @@
+"""Static validation: propagate specs through the PyFu graph before any weight exists.
+
+The result is a :class:`GraphPlan`: every plugin resolved with parsed parameters, every
+edge's spec, and a node list for ``pyfu graph``. Problems are collected (not raised one by
+one) and reported together, each naming its recipe path and the two sides that disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from pydantic import ValidationError
+
+from ..data.config import DATASET_NUM_CLASSES
+from ..errors import PluginError, Problem, RecipeError, SpecError
+from ..interfaces import KINDS, PluginParams
+from ..recipe.loader import problems_from_validation
+from ..recipe.schema import PluginRef, Recipe
+from ..registry import PluginInfo, Registry, get_registry
+from ..specs import (BackboneInput, BackboneSpec, Crop, FeatureSpec, FusionBlockInput, GraphInput, HeadInput,
+                     HeadSpec, Stride)
+
+
+@dataclass(frozen=True)
+class ResolvedPlugin:
+    """A recipe's plugin reference, resolved: where it was named, the plugin, its parameters."""
+
+    path: str
+    info: PluginInfo
+    params: PluginParams
+
+
+@dataclass(frozen=True)
+class FusionModulePlan:
+    """One fusion module: primary range-view input, secondary input, block, output grid."""
+
+    name: str
+    path: str
+    primary: FeatureSpec
+    primary_on_grid: bool
+    secondary: FeatureSpec
+    secondary_is_camera: bool
+    channels: int
+    grid_stride: Stride
+    block: ResolvedPlugin
+    block_input: FusionBlockInput
+
+
+@dataclass(frozen=True)
+class Node:
+    """A node of the graph for display: its outputs' specs on a reference grid."""
+
+    name: str
+    path: str
+    plugin: str | None
+    grid: str  # "range", "camera" or "crop": what the strides are relative to
+    inputs: tuple[str, ...]
+    outputs: dict[str, FeatureSpec]
+
+
+@dataclass
+class GraphPlan:
+    """Everything the resolver needs to assemble the model, all checked statically."""
+
+    recipe: Recipe
+    graph_input: GraphInput
+    num_classes: int
+    lidar: ResolvedPlugin
+    lidar_input: BackboneInput
+    lidar_spec: BackboneSpec
+    camera: ResolvedPlugin | None = None
+    camera_input: BackboneInput | None = None
+    camera_spec: BackboneSpec | None = None
+    levels: list[FusionModulePlan] = field(default_factory=list)
+    head: ResolvedPlugin | None = None
+    head_input: HeadInput | None = None
+    head_spec: HeadSpec | None = None
+    late: list[FusionModulePlan] = field(default_factory=list)
+    classifier_input: FeatureSpec | None = None
+    nodes: list[Node] = field(default_factory=list)
+
+    @property
+    def variant(self) -> str:
+        """Which ablation the recipe describes: lidar_only, late_fusion, pfb or pfb_pfh."""
+        if not self.levels:
+            return "late_fusion" if self.late else "lidar_only"
+        return "pfb_pfh" if self.late else "pfb"
+
+    @property
+    def crop(self) -> Crop:
+        return self.graph_input.crop
+
+
+class _Validator:
+    """Collects problems while walking the graph; one instance per validation."""
+
+    def __init__(self, recipe: Recipe, registry: Registry) -> None:
+        self.recipe = recipe
+        self.registry = registry
+        self.problems: list[Problem] = []
+
+    def problem(self, path: str, message: str, hint: str = "") -> None:
+        self.problems.append(Problem(path, message, hint))
+
+    def resolve(self, kind: str, ref: PluginRef, path: str) -> ResolvedPlugin | None:
+        try:
+            info = self.registry.get(kind, ref.name)
+        except PluginError as error:
+            others = [k for k in KINDS if k != kind and ref.name.rpartition(":")[2] in self.registry.names(k)]
+            hint = f"{ref.name!r} is a {others[0]}, not a {kind}" if others else ""
+            self.problem(f"{path}.name", str(error), hint)
+            return None
+        try:
+            params = info.plugin.parse_params(ref.params)
+        except ValidationError as error:
+            for p in problems_from_validation(error, prefix=(*path.split("."), "params")):
+                message = p.message.replace("unknown key (not part of the recipe schema)", "unknown option")
+                self.problem(p.path, f"{message} of plugin {info.qualified_name}",
+                             f"see `pyfu plugins show {info.name}` for its options")
+            return None
+        return ResolvedPlugin(path, info, params)
+
+    def spec(self, resolved: ResolvedPlugin, input_spec: object) -> object | None:
+        try:
+            return resolved.info.plugin.output_spec(resolved.params, input_spec)  # type: ignore[attr-defined]
+        except SpecError as error:
+            self.problem(resolved.path, f"{resolved.info.qualified_name} refuses its input {input_spec}: {error}")
+        except Exception as error:  # noqa: BLE001 - a plugin's static side must not crash validation
+            self.problem(resolved.path, f"{resolved.info.qualified_name}.output_spec raised "
+                                        f"{type(error).__name__}: {error}")
+        return None
+
+
+def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, primary_on_grid: bool,
+                   secondary: FeatureSpec, secondary_is_camera: bool, channels: int, grid: Stride,
+                   block_ref: PluginRef, block_path: str) -> FusionModulePlan | None:
+    """Plan one fusion module: concat(primary, aligned secondary) -> block -> ``channels``."""
+    block = v.resolve("fusion_block", block_ref, block_path)
+    if block is None:
+        return None
+    block_input = FusionBlockInput(FeatureSpec(primary.channels + channels, grid), channels)
+    out = v.spec(block, block_input)
+    if out is None:
+        return None
+    expected = FeatureSpec(channels, grid)
+    if out != expected:
+        v.problem(block_path, f"fusion block {block.info.qualified_name} promises {out} for input "
+                              f"{block_input.features}, but the fusion module needs {expected}")
+        return None
+    return FusionModulePlan(name, path, primary, primary_on_grid, secondary, secondary_is_camera, channels, grid,
+                            block, block_input)
+
+
+def _check_grids(v: _Validator, recipe: Recipe, lidar_spec: BackboneSpec) -> list[Stride]:
+    fusion = recipe.model.fusion
+    assert fusion is not None
+    grids = [tuple(level.grid_stride) for level in fusion.levels]
+    for k, grid in enumerate(grids):
+        path = f"model.fusion.levels[{k}].grid_stride"
+        if min(grid) < 1:
+            v.problem(path, f"strides must be positive, got {list(grid)}")
+            continue
+        if k < len(lidar_spec.pyramid):
+            tap = lidar_spec.pyramid[k]
+            if grid[0] > tap.stride[0] or grid[1] > tap.stride[1]:
+                v.problem(path, f"output grid stride {list(grid)} is coarser than the lidar tap "
+                                f"model.lidar_backbone pyramid[{k}] ({tap})",
+                          "fusion modules upsample lidar features; use a grid stride <= the tap's stride per axis")
+        if k:
+            prev = grids[k - 1]
+            if any(g < p or g % p for g, p in zip(grid, prev)):
+                v.problem(path, f"grid stride {list(grid)} must be a multiple (per axis) of level {k - 1}'s "
+                                f"{list(prev)}: levels go from fine to coarse for the two-way aggregation")
+    return grids  # type: ignore[return-value]
+
+
+def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPlan:
+    """Check the whole graph of ``recipe`` from specs alone; raises :class:`RecipeError`."""
+    registry = registry or get_registry()
+    v = _Validator(recipe, registry)
+    model, data = recipe.model, recipe.data
+    crop = data.overlap.crop()
+    graph_input = GraphInput((data.range_image.height, data.range_image.width),
+                             (data.camera_image.height, data.camera_image.width), crop)
+    if not crop.fits(graph_input.range_hw):
+        v.problem("data.overlap", f"overlap crop {crop.height}x{crop.width} at ({crop.top}, {crop.left}) does not fit "
+                                  f"the {graph_input.range_hw[0]}x{graph_input.range_hw[1]} range image (data.range_image)")
+    expected_classes = DATASET_NUM_CLASSES.get(data.dataset)
+    if expected_classes is not None and model.num_classes != expected_classes:
+        v.problem("model.num_classes", f"{model.num_classes} classes, but data set {data.dataset!r} (data.dataset) "
+                                       f"has {expected_classes} (ignore class included)")
+
+    lidar = v.resolve("lidar_backbone", model.lidar_backbone, "model.lidar_backbone")
+    lidar_input = BackboneInput(graph_input.range_channels, model.num_classes)
+    lidar_spec = v.spec(lidar, lidar_input) if lidar else None
+    if isinstance(lidar_spec, BackboneSpec) and lidar_spec.logits.channels != model.num_classes:
+        v.problem("model.lidar_backbone", f"{lidar.info.qualified_name} promises logits with {lidar_spec.logits.channels} "
+                                          f"classes, model.num_classes is {model.num_classes}")
+
+    camera = camera_input = camera_spec = None
+    if model.camera_backbone is not None:
+        camera = v.resolve("camera_backbone", model.camera_backbone, "model.camera_backbone")
+        camera_input = BackboneInput(graph_input.camera_channels, model.camera_backbone.num_classes or model.num_classes)
+        camera_spec = v.spec(camera, camera_input) if camera else None
+
+    needs_camera = model.fusion is not None or model.late_fusion is not None
+    if needs_camera and model.camera_backbone is None:
+        v.problem("model.camera_backbone", "missing: model.fusion and model.late_fusion fuse camera features",
+                  "name a camera backbone, or remove model.fusion / model.late_fusion for a lidar-only model")
+    if model.fusion is not None and model.head is None:
+        v.problem("model.head", "missing: the Pyramid Fusion Backbone (model.fusion) needs a head",
+                  "use head: {name: pyramid_fusion} or {name: lidar_semantic}")
+    if model.head is not None and model.fusion is None:
+        v.problem("model.head", "a head aggregates the Pyramid Fusion Backbone's levels, but model.fusion is absent")
+
+    plan = None
+    if isinstance(lidar_spec, BackboneSpec) and lidar is not None:
+        plan = GraphPlan(recipe, graph_input, model.num_classes, lidar, lidar_input, lidar_spec,
+                         camera, camera_input, camera_spec if isinstance(camera_spec, BackboneSpec) else None)
+        if plan.camera_spec is not None:
+            _plan_fusion(v, plan)
+    _check_stages(v, recipe)
+    if v.problems or plan is None:
+        raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.name)
+    plan.nodes = graph_nodes(plan)
+    return plan
+
+
+def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
+    """PFB levels, head and late fusion, given both backbone specs."""
+    model = plan.recipe.model
+    lidar_spec, camera_spec = plan.lidar_spec, plan.camera_spec
+    assert camera_spec is not None
+    finest: Stride | None = None
+    features: FeatureSpec | None = None
+    if model.fusion is not None:
+        fusion = model.fusion
+        levels = len(fusion.levels)
+        for side, spec in (("model.lidar_backbone", lidar_spec), ("model.camera_backbone", camera_spec)):
+            if len(spec.pyramid) < levels:
+                v.problem("model.fusion.levels", f"{levels} levels, but {side} provides only {len(spec.pyramid)} "
+                                                 f"pyramid taps ({', '.join(map(str, spec.pyramid))})")
+        if levels < 1:
+            v.problem("model.fusion.levels", "the Pyramid Fusion Backbone needs at least one level")
+        if v.problems:
+            return
+        grids = _check_grids(v, plan.recipe, lidar_spec)
+        for k, (level, grid) in enumerate(zip(fusion.levels, grids)):
+            module = _fusion_module(v, f"pfb.level{k}", f"model.fusion.levels[{k}]", lidar_spec.pyramid[k], False,
+                                    camera_spec.pyramid[k], True, fusion.channels, grid, level.block,
+                                    f"model.fusion.levels[{k}].block")
+            if module:
+                plan.levels.append(module)
+        if len(plan.levels) != levels or model.head is None:
+            return
+        head = v.resolve("head", model.head, "model.head")
+        if head is None:
+            return
+        plan.head = head
+        plan.head_input = HeadInput(tuple(FeatureSpec(fusion.channels, g) for g in grids))
+        head_spec = v.spec(head, plan.head_input)
+        if not isinstance(head_spec, HeadSpec):
+            return
+        if head_spec.features.stride != grids[0]:
+            v.problem("model.head", f"{head.info.qualified_name} promises features {head_spec.features} but the finest "
+                                    f"fused level is at stride {list(grids[0])}")
+            return
+        plan.head_spec = head_spec
+        features, finest = head_spec.features, grids[0]
+        if not head_spec.late_fusion:
+            if model.late_fusion is not None:
+                v.problem("model.late_fusion", f"is configured, but head {head.info.qualified_name} does not "
+                                               "request late fusion", "remove model.late_fusion (set it to null)")
+            plan.classifier_input = features
+            return
+    late = model.late_fusion or _default_late_fusion()
+    channels = late.channels or (model.fusion.channels if model.fusion else 128)
+    if finest is None:  # late fusion alone: S is the lidar decoder's features cropped to the overlap
+        finest = tuple(late.grid_stride or lidar_spec.final.stride)  # type: ignore[assignment]
+        features = lidar_spec.final
+    assert features is not None and finest is not None
+    first = _fusion_module(v, "late_fusion.camera", "model.late_fusion", features, model.fusion is not None,
+                           camera_spec.final, True, channels, finest, late.block, "model.late_fusion.block")
+    second = _fusion_module(v, "late_fusion.lidar", "model.late_fusion", FeatureSpec(channels, finest), True,
+                            lidar_spec.final, False, channels, finest, late.block, "model.late_fusion.block")
+    if first and second:
+        plan.late = [first, second]
+        plan.classifier_input = FeatureSpec(channels, finest)
+
+
+def _default_late_fusion():
+    from ..recipe.schema import LateFusionConfig
+
+    return LateFusionConfig()
+
+
+def _check_stages(v: _Validator, recipe: Recipe) -> None:
+    model = recipe.model
+    for i, stage in enumerate(recipe.train.stages):
+        path = f"train.stages[{i}]"
+        if stage.name == "camera" and model.camera_backbone is None:
+            v.problem(path, "a camera stage needs model.camera_backbone")
+        if stage.name == "fusion" and model.fusion is None and model.late_fusion is None:
+            v.problem(path, "a fusion stage needs model.fusion or model.late_fusion (this recipe is lidar-only)")
+
+
+def graph_nodes(plan: GraphPlan) -> list[Node]:
+    """The graph as display nodes (backbones, fusion modules, aggregation, head, late fusion)."""
+    nodes = [Node("lidar_backbone", plan.lidar.path, plan.lidar.info.qualified_name, "range", ("range_image",),
+                  _backbone_outputs(plan.lidar_spec))]
+    if plan.camera and plan.camera_spec:
+        nodes.append(Node("camera_backbone", plan.camera.path, plan.camera.info.qualified_name, "camera",
+                          ("camera_image",), _backbone_outputs(plan.camera_spec)))
+    for k, module in enumerate(plan.levels):
+        nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
+                          (f"lidar_backbone.pyramid[{k}]", f"camera_backbone.pyramid[{k}]", "mapping"),
+                          {"fused": FeatureSpec(module.channels, module.grid_stride)}))
+    if plan.levels:
+        nodes.append(Node("pfb.aggregation", "model.fusion", None, "crop",
+                          tuple(f"{m.name}.fused" for m in plan.levels),
+                          {f"level{k}": FeatureSpec(m.channels, m.grid_stride) for k, m in enumerate(plan.levels)}))
+    if plan.head and plan.head_spec:
+        nodes.append(Node("head", plan.head.path, plan.head.info.qualified_name, "crop",
+                          tuple(f"pfb.aggregation.level{k}" for k in range(len(plan.levels))),
+                          {"features": plan.head_spec.features}))
+    previous = "head.features" if plan.head else "lidar_backbone.final"
+    for module, secondary in zip(plan.late, ("camera_backbone.final", "lidar_backbone.final")):
+        nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
+                          (previous, secondary, "mapping"), {"fused": FeatureSpec(module.channels, module.grid_stride)}))
+        previous = f"{module.name}.fused"
+    if plan.classifier_input is not None:
+        nodes.append(Node("classifier", "model", None, "crop", (previous,),
+                          {"logits": FeatureSpec(plan.num_classes, (1, 1))}))
+    return nodes
+
+
+def _backbone_outputs(spec: BackboneSpec) -> dict[str, FeatureSpec]:
+    outputs = {f"pyramid[{k}]": s for k, s in enumerate(spec.pyramid)}
+    outputs.update(final=spec.final, logits=spec.logits)
+    return outputs

@@ -1,0 +1,36 @@
+# The CPU demo: small backbones on the synthetic data set at reduced resolution.
+# PyFu with PFB + PFH (late fusion) and the BRB+BB fusion strategy.
+name: demo_cpu
+description: Small PyFu (PFB + PFH, BRB+BB) on the synthetic street scenes, trained on CPU.
+data:
+  dataset: synthetic
+  root: data/synthetic
+  range_image: {height: 32, width: 512, fov_up_deg: 2.0, fov_down_deg: -24.8}
+  camera_image: {height: 96, width: 320}
+  overlap: {top: 4, left: 192, height: 24, width: 128}
+  train_sequences: ["00"]
+  valid_sequences: ["08"]
+model:
+  num_classes: 20
+  lidar_backbone:
+    name: small_rv
+  camera_backbone:
+    name: small_camera
+  fusion:
+    channels: 32
+    levels:
+      - {grid_stride: [2, 4], block: {name: brb_bb}}
+      - {grid_stride: [4, 8], block: {name: brb_bb}}
+      - {grid_stride: [8, 16], block: {name: brb_bb}}
+  head:
+    name: pyramid_fusion
+    params: {channels: 32}   # late_fusion defaults to true
+  late_fusion:
+    block: {name: brb_bb}
+train:
+  out_dir: runs/demo_cpu
+  precision: bf16
+  stages:
+    - {name: lidar, batch_size: 8, iterations: 300, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: camera, batch_size: 8, iterations: 300, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: fusion, batch_size: 8, iterations: 300, optimizer: {name: adam, lr: 0.002}, flip: 0.5}

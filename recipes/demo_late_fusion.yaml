@@ -1,0 +1,11 @@
+# Ablation: late fusion only (LF): the decoders' features fused, no Pyramid Fusion Backbone.
+extends: demo_cpu.yaml
+name: demo_late_fusion
+model:
+  fusion: null
+  head: null
+  late_fusion:
+    block: {name: brb_bb}
+    channels: 32
+train:
+  out_dir: runs/demo_late_fusion
