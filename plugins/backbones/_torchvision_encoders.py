@@ -113,6 +113,9 @@ class TorchvisionEncoder(nn.Module):
     weight, whose input channels may differ from torchvision's 3 (see the weight loader).
     """
 
+    #: Marks the module for :func:`pyfu_registry.weights.load_weights` (torchvision key mapping).
+    weights_source = "torchvision"
+
     def __init__(self, model: nn.Module, stages: Sequence[Sequence[str]], taps: Sequence[int], stem_key: str) -> None:
         super().__init__()
         self.model = model
