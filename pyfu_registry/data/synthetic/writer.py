@@ -1,0 +1,156 @@
+"""Write a synthetic data set in the SemanticKITTI layout.
+
+``OUT/sequences/XX/`` gets ``velodyne/NNNNNN.bin``, ``labels/NNNNNN.label`` (raw SemanticKITTI
+ids), ``image_2/NNNNNN.png`` (RGB camera 2), ``image_2_labels/NNNNNN.png`` (16-bit PNG of the raw
+SemanticKITTI id per camera pixel, 0 = sky / unlabelled; the camera-pretraining labels),
+``calib.txt`` (KITTI-like ``P0..P3``, ``Tr``), ``poses.txt`` and ``times.txt``. ``OUT/stats.json``
+holds the range-image normalisation (per channel mean and std of range, x, y, z, remission over
+all points written) and the generator's parameters. Every file is written atomically.
+
+Deterministic: the scene of a sequence depends on ``(seed, sequence)`` only and the sensor noise
+of a frame on ``(seed, sequence, frame)``, so the same arguments give byte-identical files, with
+any number of worker processes.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ...errors import DataError
+from ...geometry.calibration import write_kitti_calib, write_poses
+from .._io import atomic_path, write_image_atomic, write_text_atomic
+from ..semantic_kitti import frame_paths, sequence_dir, write_label, write_scan
+from .camera import kitti_like_calibration, render
+from .lidar import ScannerConfig, scan
+from .scene import Scene, generate_street
+
+STATS_FILE = "stats.json"
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What ``pyfu data synth`` generates."""
+
+    sequences: tuple[str, ...] = ("00", "08")
+    scans: int = 100
+    seed: int = 0
+    scanner: ScannerConfig = field(default_factory=ScannerConfig)
+    image_hw: tuple[int, int] = (376, 1241)
+    step_m: float = 1.0     # ego motion between frames (about 10 Hz at 36 km/h)
+    ego_lane_y: float = -2.0
+
+
+def _sequence_key(sequence: str) -> int:
+    return zlib.crc32(str(sequence).encode("utf-8"))
+
+
+def sequence_scene(config: SynthConfig, sequence: str) -> Scene:
+    """The street of one sequence (long enough for all its frames plus the view ahead)."""
+    rng = np.random.default_rng([config.seed, _sequence_key(sequence)])
+    return generate_street(rng, length=config.scans * config.step_m + 130.0)
+
+
+def _frame_job(args: tuple) -> tuple[int, np.ndarray]:
+    config, sequence, frame, scene, root = args
+    rng = np.random.default_rng([config.seed, _sequence_key(sequence), frame])
+    ego = (frame * config.step_m, config.ego_lane_y)
+    points, labels = scan(scene, ego, config.scanner, rng)
+    calib = kitti_like_calibration(config.image_hw)
+    rgb, cam_labels = render(scene, np.array([ego[0], ego[1], config.scanner.mount_height_m]), calib, config.image_hw)
+    paths = frame_paths(root, sequence, frame)
+    write_scan(paths.scan, points)
+    write_label(paths.label, labels)
+    write_image_atomic(paths.image, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+    write_image_atomic(paths.camera_label, cam_labels)
+    feats = np.concatenate([np.linalg.norm(points[:, :3], axis=1, keepdims=True), points], axis=1).astype(np.float64)
+    moments = np.stack([np.full(5, len(points), dtype=np.float64), feats.sum(axis=0), (feats ** 2).sum(axis=0)])
+    return frame, moments
+
+
+def _write_sequence_files(config: SynthConfig, sequence: str, root: Path) -> None:
+    seq = sequence_dir(root, sequence)
+    seq.mkdir(parents=True, exist_ok=True)
+    calib = kitti_like_calibration(config.image_hw)
+    with atomic_path(seq / "calib.txt") as tmp:
+        write_kitti_calib(tmp, **calib)
+    # KITTI poses are camera-0 poses in the first frame's camera-0 frame: Tr · T_lidar · Tr⁻¹.
+    tr, tr_inv = calib["Tr"], np.linalg.inv(calib["Tr"])
+    poses = []
+    for frame in range(config.scans):
+        lidar = np.eye(4)
+        lidar[0, 3] = frame * config.step_m
+        poses.append(tr @ lidar @ tr_inv)
+    with atomic_path(seq / "poses.txt") as tmp:
+        write_poses(tmp, poses)
+    write_text_atomic(seq / "times.txt", "".join(f"{f * 0.1:.6e}\n" for f in range(config.scans)))
+
+
+def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1,
+                  progress: Callable[[int], None] | None = None) -> dict:
+    """Generate and write the data set; returns the content of ``stats.json``.
+
+    ``progress`` is called with the number of frames just finished (for a progress bar).
+    """
+    root = Path(out)
+    jobs = []
+    for sequence in config.sequences:
+        _write_sequence_files(config, sequence, root)
+        scene = sequence_scene(config, sequence)
+        jobs += [(config, sequence, frame, scene, root) for frame in range(config.scans)]
+    moments = []
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for _, m in pool.map(_frame_job, jobs, chunksize=4):
+                moments.append(m)
+                if progress:
+                    progress(1)
+    else:
+        for job in jobs:
+            moments.append(_frame_job(job)[1])
+            if progress:
+                progress(1)
+    total = np.sum(moments, axis=0) if moments else np.zeros((3, 5))
+    count = np.maximum(total[0], 1.0)
+    means = total[1] / count
+    stds = np.sqrt(np.maximum(total[2] / count - means ** 2, 1e-12))
+    stats = {
+        "channels": ["range", "x", "y", "z", "remission"],
+        "means": [round(float(v), 6) for v in means],
+        "stds": [round(float(v), 6) for v in stds],
+        "num_points": int(total[0][0]),
+        "num_scans": len(jobs),
+        "generator": {
+            "sequences": list(config.sequences), "scans": config.scans, "seed": config.seed,
+            "scanner": asdict(config.scanner), "image_hw": list(config.image_hw), "step_m": config.step_m,
+        },
+    }
+    write_text_atomic(root / STATS_FILE, json.dumps(stats, indent=2) + "\n")
+    return stats
+
+
+def read_stats(root: str | Path) -> dict | None:
+    """``ROOT/stats.json`` if present (normalisation written by ``pyfu data synth``), else None."""
+    path = Path(root) / STATS_FILE
+    if not path.is_file():
+        return None
+    try:
+        stats = json.loads(path.read_text())
+        if len(stats["means"]) != 5 or len(stats["stds"]) != 5:
+            raise ValueError("means and stds need 5 values")
+        return stats
+    except (ValueError, KeyError, TypeError) as error:
+        raise DataError(f"{path}: unreadable normalisation statistics ({error})") from None
+
+
+def parse_sequences(text: str | Sequence[str]) -> tuple[str, ...]:
+    """``"00,08"`` -> ``("00", "08")``; numbers are zero-padded to two digits."""
+    items = text.split(",") if isinstance(text, str) else list(text)
+    return tuple(f"{int(s):02d}" if s.strip().isdigit() else s.strip() for s in items if s.strip())
