@@ -58,6 +58,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PyfuError as error:
         print(f"pyfu: error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except BrokenPipeError:  # output piped into head & co.: not an error
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
+        return 0
     except KeyboardInterrupt:
         print("pyfu: interrupted", file=sys.stderr)
         return 130

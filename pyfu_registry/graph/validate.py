@@ -56,6 +56,7 @@ class Node:
     grid: str  # "range", "camera" or "crop": what the strides are relative to
     inputs: tuple[str, ...]
     outputs: dict[str, FeatureSpec]
+    module: str = ""  # attribute path of the node's module in PyFuModel (for parameter counts)
 
 
 @dataclass
@@ -307,30 +308,33 @@ def _check_stages(v: _Validator, recipe: Recipe) -> None:
 def graph_nodes(plan: GraphPlan) -> list[Node]:
     """The graph as display nodes (backbones, fusion modules, aggregation, head, late fusion)."""
     nodes = [Node("lidar_backbone", plan.lidar.path, plan.lidar.info.qualified_name, "range", ("range_image",),
-                  _backbone_outputs(plan.lidar_spec))]
+                  _backbone_outputs(plan.lidar_spec), "lidar_backbone")]
     if plan.camera and plan.camera_spec:
         nodes.append(Node("camera_backbone", plan.camera.path, plan.camera.info.qualified_name, "camera",
-                          ("camera_image",), _backbone_outputs(plan.camera_spec)))
+                          ("camera_image",), _backbone_outputs(plan.camera_spec), "camera_backbone"))
     for k, module in enumerate(plan.levels):
         nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
                           (f"lidar_backbone.pyramid[{k}]", f"camera_backbone.pyramid[{k}]", "mapping"),
-                          {"fused": FeatureSpec(module.channels, module.grid_stride)}))
+                          {"fused": FeatureSpec(module.channels, module.grid_stride)},
+                          f"fusion_network.pfb.fusion_modules.{k}"))
     if plan.levels:
         nodes.append(Node("pfb.aggregation", "model.fusion", None, "crop",
                           tuple(f"{m.name}.fused" for m in plan.levels),
-                          {f"level{k}": FeatureSpec(m.channels, m.grid_stride) for k, m in enumerate(plan.levels)}))
+                          {f"level{k}": FeatureSpec(m.channels, m.grid_stride) for k, m in enumerate(plan.levels)},
+                          "fusion_network.pfb.outputs"))
     if plan.head and plan.head_spec:
         nodes.append(Node("head", plan.head.path, plan.head.info.qualified_name, "crop",
                           tuple(f"pfb.aggregation.level{k}" for k in range(len(plan.levels))),
-                          {"features": plan.head_spec.features}))
+                          {"features": plan.head_spec.features}, "fusion_network.head"))
     previous = "head.features" if plan.head else "lidar_backbone.final"
-    for module, secondary in zip(plan.late, ("camera_backbone.final", "lidar_backbone.final")):
+    for k, (module, secondary) in enumerate(zip(plan.late, ("camera_backbone.final", "lidar_backbone.final"))):
         nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
-                          (previous, secondary, "mapping"), {"fused": FeatureSpec(module.channels, module.grid_stride)}))
+                          (previous, secondary, "mapping"), {"fused": FeatureSpec(module.channels, module.grid_stride)},
+                          f"fusion_network.late_fusion.{k}"))
         previous = f"{module.name}.fused"
     if plan.classifier_input is not None:
         nodes.append(Node("classifier", "model", None, "crop", (previous,),
-                          {"logits": FeatureSpec(plan.num_classes, (1, 1))}))
+                          {"logits": FeatureSpec(plan.num_classes, (1, 1))}, "fusion_network.classifier"))
     return nodes
 
 

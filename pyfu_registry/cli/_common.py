@@ -1,0 +1,38 @@
+"""Helpers shared by the command groups: recipe arguments, JSON output, tables."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from ..recipe import Recipe, load_recipe
+
+
+def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
+    """The recipe path and repeatable ``--set key.path=value`` overrides."""
+    parser.add_argument("recipe", help="recipe YAML file")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a recipe value, e.g. --set model.fusion.channels=64 (repeatable)")
+
+
+def recipe_from_args(args: argparse.Namespace) -> Recipe:
+    """Load the recipe named on the command line with its overrides."""
+    return load_recipe(args.recipe, args.overrides)
+
+
+def print_json(data: Any) -> None:
+    """Machine-readable output on stdout."""
+    json.dump(data, sys.stdout, indent=2, sort_keys=False, default=str)
+    sys.stdout.write("\n")
+
+
+def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
+    """A plain left-aligned text table."""
+    cells = [[str(h) for h in headers]] + [[str(c) for c in row] for row in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(headers))]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(row, widths)).rstrip() for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)

@@ -1,0 +1,38 @@
+"""``pyfu graph RECIPE``: the assembled graph's nodes and edges, computed without weights."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..graph import validate_recipe
+from ..graph.summary import graph_summary
+from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("graph", help="every node and edge of a recipe's graph with shapes and parameters",
+                                   description="Channels, stride and spatial size of every output for the recipe's "
+                                               "input size, and parameter counts (meta device: no weights).")
+    add_recipe_arguments(parser)
+    parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.set_defaults(func=_graph)
+
+
+def _graph(args: argparse.Namespace) -> int:
+    summary = graph_summary(validate_recipe(recipe_from_args(args)))
+    if args.json:
+        print_json(summary)
+        return 0
+    inp = summary["input"]
+    print(f"recipe {summary['recipe']} ({summary['variant']}): range {inp['range_image']}, camera "
+          f"{inp['camera_image']}, overlap {inp['overlap']}")
+    rows = []
+    for node in summary["nodes"]:
+        inputs = ", ".join(e["from"] for e in summary["edges"] if e["to"] == node["name"])
+        for i, (port, out) in enumerate(node["outputs"].items()):
+            rows.append((node["name"] if i == 0 else "", node["plugin"] or "-" if i == 0 else "", port,
+                         out["channels"], "x".join(map(str, out["stride"])), "x".join(map(str, out["size"])),
+                         f"{node['parameters']:,}" if i == 0 else "", inputs if i == 0 else ""))
+    print(format_table(("node", "plugin", "output", "ch", "stride", "size", "params", "inputs"), rows))
+    print(f"total parameters: {summary['parameters']:,}")
+    return 0

@@ -1,0 +1,123 @@
+"""``pyfu plugins list | show | doctor``: what is installed, what it accepts, what is broken."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import PluginError
+from ..interfaces import KINDS
+from ..registry import DISABLE_ENV, PluginInfo, get_registry
+from ._common import format_table, print_json
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("plugins", help="list, show and diagnose installed plugins",
+                                   description="Inspect the plugins registered through the pyfu.plugins entry points.")
+    commands = parser.add_subparsers(dest="plugins_command", metavar="COMMAND", required=True)
+    listing = commands.add_parser("list", help="list registered plugins")
+    listing.add_argument("--kind", choices=KINDS, help="only plugins of this kind")
+    listing.add_argument("--json", action="store_true", help="machine-readable output")
+    listing.set_defaults(func=_list)
+    show = commands.add_parser("show", help="kind, distribution, version, summary and parameters of a plugin")
+    show.add_argument("name", help="plugin name or dist:name")
+    show.add_argument("--kind", choices=KINDS, help="disambiguate a name used by several kinds")
+    show.add_argument("--json", action="store_true", help="machine-readable output (with the JSON Schema)")
+    show.set_defaults(func=_show)
+    doctor = commands.add_parser("doctor", help="report broken, conflicting and disabled plugins (exit 1 if any is broken or conflicting)")
+    doctor.add_argument("--json", action="store_true", help="machine-readable output")
+    doctor.set_defaults(func=_doctor)
+
+
+def _describe(info: PluginInfo) -> dict:
+    return {"kind": info.kind, "name": info.name, "qualified_name": info.qualified_name,
+            "distribution": info.distribution, "version": info.version, "module": info.module,
+            "api_version": info.plugin.api_version, "summary": info.summary}
+
+
+def _list(args: argparse.Namespace) -> int:
+    registry = get_registry()
+    infos = registry.all(args.kind)
+    if args.json:
+        print_json([_describe(i) for i in infos])
+        return 0
+    rows = [(i.kind, i.name, f"{i.distribution} {i.version}", i.summary) for i in infos]
+    print(format_table(("kind", "name", "distribution", "summary"), rows))
+    if registry.broken or registry.conflicts() or registry.disabled:
+        print(f"\n{len(registry.broken)} broken, {len(registry.conflicts())} conflicting, "
+              f"{len(registry.disabled)} disabled: see `pyfu plugins doctor`")
+    return 0
+
+
+def parameter_rows(info: PluginInfo) -> list[tuple[str, str, str, str]]:
+    """One row per parameter: name, type, default, description."""
+    rows = []
+    for name, field in info.plugin.Params.model_fields.items():
+        annotation = (field.annotation.__name__ if isinstance(field.annotation, type)
+                      else str(field.annotation).replace("typing.", ""))
+        default = "required" if field.is_required() else repr(field.get_default(call_default_factory=True))
+        rows.append((name, annotation, default, field.description or ""))
+    return rows
+
+
+def find_plugin(name: str, kind: str | None) -> PluginInfo:
+    """A plugin by name (and kind), with a clear error for unknown or ambiguous names."""
+    registry = get_registry()
+    if kind:
+        return registry.get(kind, name)
+    matches = registry.find(name)
+    if not matches:
+        for k in KINDS:  # reuse the registry's message (did you mean, disabled, broken)
+            try:
+                registry.get(k, name)
+            except PluginError as error:
+                message = str(error)
+                if "did you mean" in message or "disabled" in message or "failed to load" in message:
+                    raise
+        raise PluginError(f"no plugin named {name!r}; `pyfu plugins list` shows the registered ones")
+    if len(matches) > 1:
+        if len({m.kind for m in matches}) == 1:
+            return registry.get(matches[0].kind, name)  # raises the conflict error naming both
+        kinds = ", ".join(sorted({m.kind for m in matches}))
+        raise PluginError(f"{name!r} names plugins of several kinds ({kinds}); add --kind")
+    return matches[0]
+
+
+def _show(args: argparse.Namespace) -> int:
+    info = find_plugin(args.name, args.kind)
+    if args.json:
+        print_json({**_describe(info), "params_schema": info.plugin.Params.model_json_schema()})
+        return 0
+    for key, value in _describe(info).items():
+        print(f"{key + ':':<16}{value}")
+    rows = parameter_rows(info)
+    print("\nparameters:" if rows else "\nparameters: none")
+    if rows:
+        print(format_table(("name", "type", "default", "description"), rows))
+    return 0
+
+
+def _doctor(args: argparse.Namespace) -> int:
+    registry = get_registry()
+    conflicts = registry.conflicts()
+    report = {
+        "plugins": len(registry.all()),
+        "broken": [{"entry_point": b.entry_point, "distribution": b.distribution, "version": b.version,
+                    "error": b.error} for b in registry.broken],
+        "conflicts": [{"kind": k, "name": n, "candidates": [i.qualified_name for i in infos]}
+                      for (k, n), infos in conflicts.items()],
+        "disabled": [i.qualified_name for i in registry.disabled],
+    }
+    if args.json:
+        print_json(report)
+    else:
+        print(f"{report['plugins']} plugin(s) usable")
+        for b in registry.broken:
+            print(f"BROKEN    {b}")
+        for (kind, name), infos in conflicts.items():
+            print(f"CONFLICT  {kind} {name!r} registered by {' and '.join(i.qualified_name for i in infos)}; "
+                  f"recipes must use a qualified name")
+        for info in registry.disabled:
+            print(f"DISABLED  {info.kind} {info.qualified_name} (by {DISABLE_ENV} or --disable-plugin)")
+        if not (registry.broken or conflicts or registry.disabled):
+            print("no problems found")
+    return 1 if registry.broken or conflicts else 0

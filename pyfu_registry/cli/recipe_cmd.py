@@ -1,0 +1,47 @@
+"""``pyfu recipe validate | show | schema``: check recipes statically and print them resolved."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..graph import validate_recipe
+from ..recipe import dump_recipe
+from ..recipe.json_schema import recipe_json_schema
+from ._common import add_recipe_arguments, print_json, recipe_from_args
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("recipe", help="validate, show and describe recipes",
+                                   description="Recipes are YAML data naming registered plugins.")
+    commands = parser.add_subparsers(dest="recipe_command", metavar="COMMAND", required=True)
+    validate = commands.add_parser("validate", help="check the whole graph statically (no weights allocated)")
+    add_recipe_arguments(validate)
+    validate.add_argument("--json", action="store_true", help="machine-readable output")
+    validate.set_defaults(func=_validate)
+    show = commands.add_parser("show", help="print the fully resolved recipe (extends and overrides applied)")
+    add_recipe_arguments(show)
+    show.set_defaults(func=_show)
+    schema = commands.add_parser("schema", help="JSON Schema of recipes, from the registered plugins")
+    schema.set_defaults(func=_schema)
+
+
+def _validate(args: argparse.Namespace) -> int:
+    recipe = recipe_from_args(args)
+    plan = validate_recipe(recipe)
+    if args.json:
+        print_json({"recipe": recipe.name, "valid": True, "variant": plan.variant, "nodes": len(plan.nodes)})
+    else:
+        print(f"ok: recipe {recipe.name!r} is valid ({plan.variant}, {len(plan.nodes)} graph nodes)")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    recipe = recipe_from_args(args)
+    validate_recipe(recipe)
+    print(dump_recipe(recipe), end="")
+    return 0
+
+
+def _schema(args: argparse.Namespace) -> int:
+    print_json(recipe_json_schema())
+    return 0
