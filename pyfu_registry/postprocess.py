@@ -61,24 +61,27 @@ def knn_refine(
     n = px.shape[0]
 
     # Zero padding, as F.unfold pads: out-of-image neighbours have range 0 and label 0.
-    rng = F.pad(proj_range.to(dtype)[None, None], (pad, pad, pad, pad), value=0.0)[0, 0]
-    lab = F.pad(proj_labels.to(device=device, dtype=torch.long)[None, None], (pad, pad, pad, pad), value=0)[0, 0]
-    # Gather the window of every point directly (N x search^2) instead of unfolding the whole image.
+    # Empty pixels (-1) must never be chosen: make them infinitely far, once on the image.
+    rng = proj_range.to(dtype)
+    rng = torch.where(rng < 0, torch.full_like(rng, float("inf")), rng)
+    rng = F.pad(rng[None, None], (pad, pad, pad, pad), value=0.0)[0, 0].reshape(-1)
+    lab = F.pad(proj_labels.to(device=device, dtype=torch.long)[None, None], (pad, pad, pad, pad), value=0)
+    lab = lab.reshape(-1)
+    # Gather each point's window directly (N x search^2, row-major) instead of unfolding the
+    # whole image: the window of padded pixel (py, px) starts at (py, px) in padded coordinates.
+    padded_width = width + 2 * pad
     offsets = torch.arange(search, device=device)
-    rows = py[:, None, None] + offsets[None, :, None]          # N x s x 1 (padded coordinates)
-    cols = px[:, None, None] + offsets[None, None, :]          # N x 1 x s
-    flat = (rows * (width + 2 * pad) + cols).reshape(n, -1)     # N x s^2, row-major window
-    window_range = rng.reshape(-1)[flat]
-    window_label = lab.reshape(-1)[flat]
+    window_offsets = (offsets[:, None] * padded_width + offsets[None, :]).reshape(1, -1)
+    flat = (py * padded_width + px)[:, None] + window_offsets
+    window_range = rng[flat]
 
-    # Empty pixels (-1) must never be chosen: infinitely far.
-    window_range = torch.where(window_range < 0, torch.full_like(window_range, float("inf")), window_range)
     centre = (search * search - 1) // 2
     window_range[:, centre] = unproj_range
-    distance = (window_range - unproj_range[:, None]).abs() * inverse_gaussian_kernel(search, sigma, device, dtype)
+    distance = (window_range - unproj_range[:, None]).abs_().mul_(inverse_gaussian_kernel(search, sigma, device, dtype))
 
     knn_distance, knn_idx = distance.topk(k, dim=1, largest=False, sorted=False)
-    knn_label = torch.gather(window_label, 1, knn_idx)
+    # Labels are needed for the k winners only.
+    knn_label = lab[torch.gather(flat, 1, knn_idx)]
     if cutoff > 0:
         # The extra class num_classes collects the neighbours beyond the cutoff; it never wins.
         knn_label = torch.where(knn_distance > cutoff, torch.full_like(knn_label, num_classes), knn_label)

@@ -18,11 +18,18 @@ from ..specs import Crop
 from .spherical import SphericalProjection
 
 
-def _homogeneous(points: np.ndarray) -> np.ndarray:
+def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``(matrix @ [p; 1])`` for every point (N x 3 -> N x rows), for a rows x 4 matrix.
+
+    Written as broadcast multiply-adds rather than a matrix product on purpose: a BLAS product
+    wakes OpenBLAS worker threads whose spinning then slows the next torch ops tenfold on
+    small machines, and an N x 4 by 4 x 3 product gains nothing from BLAS.
+    """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must be N x 3, got shape {points.shape}")
-    return np.concatenate([points[:, :3], np.ones((points.shape[0], 1))], axis=1)
+    m = np.asarray(matrix, dtype=np.float64)
+    return (points[:, 0:1] * m[:, 0] + points[:, 1:2] * m[:, 1] + points[:, 2:3] * m[:, 2]) + m[:, 3]
 
 
 def _pixels_from_camera(cam: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -51,7 +58,7 @@ def project_to_image(
     Tr = np.asarray(Tr, dtype=np.float64)
     if Tr.shape == (3, 4):
         Tr = np.vstack([Tr, [0.0, 0.0, 0.0, 1.0]])
-    cam = _homogeneous(points) @ (P @ Tr).T
+    cam = _apply(P @ Tr, points)
     return _pixels_from_camera(cam, image_hw)
 
 
@@ -61,7 +68,7 @@ def project_pinhole(
     """Generic pinhole: points (N x 3) through a 4x4 sensor->camera ``extrinsic`` and a 3x3 ``K`` (z forward)."""
     K = np.asarray(K, dtype=np.float64).reshape(3, 3)
     extrinsic = np.asarray(extrinsic, dtype=np.float64).reshape(4, 4)
-    cam = (_homogeneous(points) @ extrinsic.T)[:, :3] @ K.T
+    cam = _apply(K @ extrinsic[:3], points)
     return _pixels_from_camera(cam, image_hw)
 
 

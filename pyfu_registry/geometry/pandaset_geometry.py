@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from .camera import _pixels_from_camera
+from .camera import _apply, _pixels_from_camera
 
 Pose = Mapping[str, Any] | np.ndarray
 
@@ -53,8 +53,7 @@ def pose_to_matrix(pose: Pose, heading: Any = None) -> np.ndarray:
 
 
 def _transform(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    points = np.asarray(points, dtype=np.float64)[:, :3]
-    return points @ matrix[:3, :3].T + matrix[:3, 3]
+    return _apply(matrix[:3], points)
 
 
 def world_to_sensor(points_world: np.ndarray, sensor_pose: Pose) -> np.ndarray:
@@ -77,8 +76,8 @@ def world_to_camera_pixels(
     points_world: np.ndarray, camera_pose: Pose, intrinsics: Any, image_hw: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:
     """World-frame points to camera pixels; returns ``uv`` (N x 2, NaN out of view) and ``in_view``."""
-    cam = _transform(points_world, np.linalg.inv(pose_to_matrix(camera_pose)))
-    return _pixels_from_camera(cam @ intrinsics_matrix(intrinsics).T, image_hw)
+    world_to_camera = np.linalg.inv(pose_to_matrix(camera_pose))
+    return _pixels_from_camera(_apply(intrinsics_matrix(intrinsics) @ world_to_camera[:3], points_world), image_hw)
 
 
 def sensor_to_camera_extrinsic(lidar_pose: Pose, camera_pose: Pose) -> np.ndarray:
@@ -90,5 +89,5 @@ def sensor_to_camera_pixels(
     points_sensor: np.ndarray, lidar_pose: Pose, camera_pose: Pose, intrinsics: Any, image_hw: tuple[int, int]
 ) -> tuple[np.ndarray, np.ndarray]:
     """Lidar-sensor-frame points to camera pixels (same result as going through the world frame)."""
-    cam = _transform(points_sensor, sensor_to_camera_extrinsic(lidar_pose, camera_pose))
-    return _pixels_from_camera(cam @ intrinsics_matrix(intrinsics).T, image_hw)
+    extrinsic = sensor_to_camera_extrinsic(lidar_pose, camera_pose)
+    return _pixels_from_camera(_apply(intrinsics_matrix(intrinsics) @ extrinsic[:3], points_sensor), image_hw)
