@@ -155,3 +155,16 @@ def test_quaternion_and_pandaset_poses():
     uv2, iv2 = sensor_to_camera_pixels(pts_s, lidar_pose, cam_T, intr, IMG_HW)
     np.testing.assert_allclose(uv2[:2], uv[:2], atol=1e-9)
     assert (iv2 == iv).all()
+
+
+def test_overlap_crop_union_of_scans():
+    pts = np.array([[10.0, 0.0, 0.0], [10.0, 3.0, -2.0], [10.0, -4.0, 0.5]], dtype=np.float32)
+    proj = spherical_projection(pts, height=32, width=256, fov_up=3.0, fov_down=-25.0)
+    a = np.array([True, True, False])
+    b = np.array([True, False, True])
+    ca, cb = overlap_crop(proj, a), overlap_crop(proj, b)
+    union = overlap_crop_from_scans([(proj, a), (proj, b), (proj, np.zeros(3, bool))])
+    assert union.top == min(ca.top, cb.top) and union.left == min(ca.left, cb.left)
+    assert union.top + union.height == max(ca.top + ca.height, cb.top + cb.height)
+    assert union.left + union.width == max(ca.left + ca.width, cb.left + cb.width)
+    assert union == overlap_crop(proj, a | b)
