@@ -24,6 +24,7 @@ from functools import partial
 from typing import Literal
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torchvision.models import efficientnet as tv_efficientnet
 from torchvision.models import resnet as tv_resnet
@@ -102,7 +103,17 @@ def resnet_stages(depth: int, dilated: Sequence[bool] = (False, False, False)) -
     return [StageInfo(c, st) for c, st in zip(channels, strides)]
 
 
+def scaled(stride: Stride, factor: int) -> Stride:
+    """A stride multiplied by ``factor`` on both axes (the input downsampled ``factor`` x first)."""
+    return (stride[0] * factor, stride[1] * factor)
+
+
 # --------------------------------------------------------------------------- runtime side
+
+
+def halve(x: torch.Tensor) -> torch.Tensor:
+    """The paper's additional 2x camera downsampling: 2x2 average pooling, ``ceil(n / 2)`` sizes."""
+    return F.avg_pool2d(x, 2, ceil_mode=True)
 
 
 class TorchvisionEncoder(nn.Module):

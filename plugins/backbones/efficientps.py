@@ -13,6 +13,8 @@ stage numbering of ``_torchvision_encoders`` (stage ``i`` = torchvision
   (4 x ``head_channels`` at stride 4); ``logits`` = 1x1 classifier upsampled to the input size.
 * ``pyramid``: the raw encoder outputs of stages 3, 4, 6 (strides 8, 16, 32; 64, 128, 304
   channels for B5), the same stage numbers as the lidar backbone ``efficientps_rv``.
+* ``extra_downsample`` (paper Table III, "add. down."): the image is first halved by 2x2 average
+  pooling, so every stride except the logits' doubles; logits return to the input size.
 
 Where the paper is silent: squeeze-excitation and SiLU kept in the encoder (EfficientPS drops
 SE and uses iABN); BatchNorm + leaky ReLU in the decoder; no instance branch.
@@ -30,7 +32,7 @@ from pyfu_registry.interfaces import BackboneFeatures, CameraBackbone, PluginPar
 from pyfu_registry.layers import SemanticHead, TwoWayFPN
 from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec
 
-from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientnet_stages
+from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientnet_stages, halve, scaled
 
 #: Encoder stages EfficientPS feeds its two-way FPN (strides 4, 8, 16, 32).
 FPN_STAGES = (2, 3, 5, 8)
@@ -46,6 +48,7 @@ class EfficientPSParams(PluginParams):
     head_channels: int = Field(128, ge=1)
     norm: EncoderNorm = "batch"
     stochastic_depth: float = Field(0.2, ge=0, lt=1)
+    extra_downsample: bool = False
 
     @field_validator("taps")
     @classmethod
@@ -60,6 +63,7 @@ class EfficientPSNet(nn.Module):
 
     def __init__(self, params: EfficientPSParams, input_spec: BackboneInput) -> None:
         super().__init__()
+        self.extra_downsample = params.extra_downsample
         used = sorted(set(params.taps) | set(FPN_STAGES))
         self.encoder = efficientnet_encoder(
             params.width_mult, params.depth_mult, used, in_channels=input_spec.channels,
@@ -73,9 +77,10 @@ class EfficientPSNet(nn.Module):
         self.classifier = nn.Conv2d(self.head.out_channels, input_spec.num_classes, 1)
 
     def forward(self, x: torch.Tensor) -> BackboneFeatures:
-        outs = self.encoder(x)
+        size = x.shape[-2:]
+        outs = self.encoder(halve(x) if self.extra_downsample else x)
         final = self.head(self.fpn([outs[i] for i in self._fpn_index]))
-        logits = F.interpolate(self.classifier(final), size=x.shape[-2:], mode="bilinear", align_corners=False)
+        logits = F.interpolate(self.classifier(final), size=size, mode="bilinear", align_corners=False)
         return BackboneFeatures(tuple(outs[i] for i in self._pyramid_index), final, logits)
 
 
@@ -86,9 +91,10 @@ class EfficientPS(CameraBackbone[EfficientPSParams]):
 
     def output_spec(self, params: EfficientPSParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = efficientnet_stages(params.width_mult, params.depth_mult)
+        k = 2 if params.extra_downsample else 1
         return BackboneSpec(
-            pyramid=tuple(FeatureSpec(stages[t].channels, stages[t].stride) for t in params.taps),
-            final=FeatureSpec(4 * params.head_channels, stages[FPN_STAGES[0]].stride),
+            pyramid=tuple(FeatureSpec(stages[t].channels, scaled(stages[t].stride, k)) for t in params.taps),
+            final=FeatureSpec(4 * params.head_channels, scaled(stages[FPN_STAGES[0]].stride, k)),
             logits=FeatureSpec(input_spec.num_classes, (1, 1)),
         )
 

@@ -31,7 +31,7 @@ from pyfu_registry.interfaces import BackboneFeatures, CameraBackbone, PluginPar
 from pyfu_registry.layers import ConvNormAct, NormName
 from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec
 
-from ._torchvision_encoders import EncoderNorm, ResNetDepth, resnet_encoder, resnet_stages
+from ._torchvision_encoders import EncoderNorm, ResNetDepth, halve, resnet_encoder, resnet_stages, scaled
 
 #: Encoder stages tapped for the pyramid: ends of layer2, layer3, layer4.
 TAPS = (2, 3, 4)
@@ -93,7 +93,7 @@ class PSPNetModule(nn.Module):
     def forward(self, x: torch.Tensor) -> BackboneFeatures:
         size = x.shape[-2:]
         if self.extra_downsample:
-            x = F.avg_pool2d(x, 2, ceil_mode=True)
+            x = halve(x)
         taps = self.encoder(x)
         final = self.ppm(taps[-1])
         logits = F.interpolate(self.classifier(self.dropout(final)), size=size, mode="bilinear", align_corners=False)
@@ -108,7 +108,7 @@ class PSPNet(CameraBackbone[PSPNetParams]):
     def output_spec(self, params: PSPNetParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = resnet_stages(params.depth, DILATED)
         k = 2 if params.extra_downsample else 1
-        pyramid = tuple(FeatureSpec(stages[t].channels, (stages[t].stride[0] * k, stages[t].stride[1] * k)) for t in TAPS)
+        pyramid = tuple(FeatureSpec(stages[t].channels, scaled(stages[t].stride, k)) for t in TAPS)
         return BackboneSpec(
             pyramid=pyramid,
             final=FeatureSpec(params.ppm_channels, pyramid[-1].stride),

@@ -1,0 +1,30 @@
+# Paper Table III "PFB, PSPNet, add. down." (60.0 mIoU): PSPNet needs the 2x downsampled image
+# (memory); PFB with the lidar semantic head; camera trained at 0.001 in the fusion stage.
+extends: [pandaset_base.yaml]
+name: pandaset_pfb_pspnet
+description: PandaSet, PFB (BRB+BB), PSPNet camera backbone on the 2x downsampled image
+model:
+  camera_backbone:
+    name: pspnet
+    params: {depth: 101, extra_downsample: true}
+    num_classes: 20
+  head:
+    name: lidar_semantic
+    params: {channels: 128, dpc_levels: 1}
+  late_fusion: null
+train:
+  out_dir: runs/paper/pandaset_pfb_pspnet
+  stages:
+    - name: lidar
+      batch_size: 16
+      epochs: 150
+      optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}
+      flip: 0.5
+      crop: [64, 1024]
+    - name: fusion
+      batch_size: 8
+      epochs: 50
+      optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}
+      flip: 0.5
+      train_camera: true
+      camera_lr: 0.001

@@ -1,0 +1,16 @@
+# Paper Table I row 2 "LF" (57.9 mIoU): late fusion only, the decoders' final features fused by
+# the two fusion modules; no Pyramid Fusion Backbone, no head. The paper does not name the block
+# of this baseline: BRB+BB, the strategy of the other Table I rows. Grid (2, 4): the finest PFB
+# grid, one octave finer horizontally than the lidar decoder's (2, 8).
+extends: [semantic_kitti_base.yaml]
+name: semantic_kitti_late_fusion
+description: SemanticKITTI, late fusion only (LF baseline)
+model:
+  fusion: null
+  head: null
+  late_fusion:
+    block: {name: brb_bb}
+    channels: 128
+    grid_stride: [2, 4]
+train:
+  out_dir: runs/paper/semantic_kitti_late_fusion
