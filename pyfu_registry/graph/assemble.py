@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import logging
+
 from torch import nn
 
-from ..recipe.schema import Recipe
+from ..recipe.schema import BackboneRef, Recipe
 from ..registry import Registry
 from .modules import FusionModule, FusionNetwork, PyFuModel, PyramidFusionBackbone
 from .validate import FusionModulePlan, GraphPlan, ResolvedPlugin, validate_recipe
+
+log = logging.getLogger(__name__)
 
 
 def _build(resolved: ResolvedPlugin, input_spec: object) -> nn.Module:
@@ -23,10 +27,26 @@ def _fusion_module(plan: GraphPlan, module: FusionModulePlan) -> FusionModule:
     )
 
 
-def assemble(plan: GraphPlan) -> PyFuModel:
-    """Build every module the plan names; weights are allocated here, not in validation."""
+def _load_checkpoint(module: nn.Module, path: str | None, what: str, strict: bool = False) -> None:
+    """Load local weights named by the recipe (a backbone or torchvision state dict, or a model)."""
+    if not path:
+        return
+    from ..weights import load_weights  # imported here: only recipes with checkpoints need it
+
+    report = load_weights(module, path, strict=strict, source="pyfu" if strict else "auto")
+    log.info("loaded %s weights from %s\n%s", what, path, report)
+
+
+def assemble(plan: GraphPlan, load_checkpoints: bool = True) -> PyFuModel:
+    """Build every module the plan names (weights are allocated here, not in validation) and
+    load the local checkpoints the recipe names, unless ``load_checkpoints`` is False."""
+    model_config = plan.recipe.model
     lidar = _build(plan.lidar, plan.lidar_input)
     camera = _build(plan.camera, plan.camera_input) if plan.camera else None
+    if load_checkpoints:
+        _load_checkpoint(lidar, model_config.lidar_backbone.checkpoint, "lidar backbone")
+        if camera is not None and isinstance(model_config.camera_backbone, BackboneRef):
+            _load_checkpoint(camera, model_config.camera_backbone.checkpoint, "camera backbone")
     fusion_network = None
     if plan.classifier_input is not None and plan.camera is not None:
         pfb = head = None
@@ -35,7 +55,10 @@ def assemble(plan: GraphPlan) -> PyFuModel:
             head = _build(plan.head, plan.head_input)
         late = [_fusion_module(plan, m) for m in plan.late]
         fusion_network = FusionNetwork(plan.crop, pfb, head, late, plan.classifier_input.channels, plan.num_classes)
-    return PyFuModel(lidar, camera, fusion_network, plan.crop, plan.variant)
+    model = PyFuModel(lidar, camera, fusion_network, plan.crop, plan.variant)
+    if load_checkpoints:
+        _load_checkpoint(model, model_config.checkpoint, "model", strict=True)
+    return model
 
 
 def build_model(recipe: Recipe, registry: Registry | None = None) -> PyFuModel:

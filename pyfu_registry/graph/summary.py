@@ -22,7 +22,7 @@ def _count(module: torch.nn.Module) -> tuple[int, int]:
 def graph_summary(plan: GraphPlan) -> dict[str, Any]:
     """Every node and edge with channels, stride and spatial size for the recipe's input size."""
     with torch.device("meta"):
-        model = assemble(plan)
+        model = assemble(plan, load_checkpoints=False)
     grids = {"range": plan.graph_input.range_hw, "camera": plan.graph_input.camera_hw, "crop": plan.crop.size}
     nodes, edges = [], []
     for node in plan.nodes:

@@ -220,6 +220,8 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
                          camera, camera_input, camera_spec if isinstance(camera_spec, BackboneSpec) else None)
         if plan.camera_spec is not None:
             _plan_fusion(v, plan)
+    if plan is None or plan.camera_spec is None:
+        _resolve_remaining(v, recipe)
     _check_stages(v, recipe)
     if v.problems or plan is None:
         raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.name)
@@ -287,6 +289,18 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
     if first and second:
         plan.late = [first, second]
         plan.classifier_input = FeatureSpec(channels, finest)
+
+
+def _resolve_remaining(v: _Validator, recipe: Recipe) -> None:
+    """Without both backbone specs the graph cannot be walked; still check every other plugin
+    reference (names and parameters), so one run reports all of them."""
+    model = recipe.model
+    for k, level in enumerate(model.fusion.levels if model.fusion else []):
+        v.resolve("fusion_block", level.block, f"model.fusion.levels[{k}].block")
+    if model.head is not None:
+        v.resolve("head", model.head, "model.head")
+    if model.late_fusion is not None:
+        v.resolve("fusion_block", model.late_fusion.block, "model.late_fusion.block")
 
 
 def _default_late_fusion():

@@ -68,7 +68,7 @@ def resolve_extends(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]
             raise RecipeError(Problem("extends", f"base recipe {base!r} not found (looked for {base_path})"), str(path))
         merged = deep_merge(merged, resolve_extends(base_path, (*_chain, path)))
     merged = deep_merge(merged, data)
-    merged.setdefault("name", path.stem)
+    merged["name"] = data.get("name", path.stem)  # a recipe's name is its own, never its base's
     return merged
 
 

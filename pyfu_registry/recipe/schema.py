@@ -23,8 +23,10 @@ class PluginRef(Section):
     @field_validator("name")
     @classmethod
     def _no_import_paths(cls, value: str) -> str:
-        if "/" in value or "." in value.split(":")[-1] or value.count(":") > 1:
-            raise ValueError(f"{value!r} is not a plugin name: recipes name registered plugins, never import paths")
+        dist, _, bare = value.rpartition(":")
+        if not bare.isidentifier() or any(c in dist for c in "/:\\ "):
+            raise ValueError(f"{value!r} is not a plugin name (name or dist:name): recipes name registered "
+                             "plugins, never import paths")
         return value
 
 
