@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "graph_cmd",
     "check_cmd",
     "eval_labels_cmd",
+    "data_cmd",
 )
 
 EXIT_BAD_INPUT = 2

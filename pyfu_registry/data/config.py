@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..specs import Crop
 
@@ -16,12 +16,30 @@ class Section(BaseModel):
 
 
 class RangeImageConfig(Section):
-    """Spherical projection of the scan (RangeNet++ convention)."""
+    """Spherical projection of the scan (RangeNet++ convention) and its input normalisation.
+
+    Defaults are the HDL-64E of SemanticKITTI; Pandar64 (PandaSet): ``height 64, width 1800,
+    fov_up_deg 15, fov_down_deg -25``. ``means`` / ``stds`` (range, x, y, z, remission) override
+    the data set's normalisation: otherwise ``ROOT/stats.json`` when present (written by
+    ``pyfu data synth``), else the RangeNet++ SemanticKITTI constants.
+    """
 
     height: int = Field(64, ge=1)
     width: int = Field(2048, ge=1)
     fov_up_deg: float = 3.0
     fov_down_deg: float = -25.0
+    means: tuple[float, float, float, float, float] | None = None
+    stds: tuple[float, float, float, float, float] | None = None
+
+    @model_validator(mode="after")
+    def _check(self) -> "RangeImageConfig":
+        if self.fov_up_deg <= self.fov_down_deg:
+            raise ValueError("fov_up_deg must be above fov_down_deg")
+        if (self.means is None) != (self.stds is None):
+            raise ValueError("give both means and stds, or neither")
+        if self.stds is not None and min(self.stds) <= 0:
+            raise ValueError("stds must be positive")
+        return self
 
 
 class CameraImageConfig(Section):
@@ -44,7 +62,13 @@ class OverlapConfig(Section):
 
 
 class DataConfig(Section):
-    """Data set and input geometry; ``root`` is relative to the working directory."""
+    """Data set and input geometry; ``root`` is relative to the working directory.
+
+    ``camera_root`` is a KITTI semantic segmentation benchmark folder for camera pretraining
+    (the synthetic set brings its own camera labels). ``label_config`` names a shipped label
+    configuration or a YAML path (default: the data set's own). ``camera_name`` picks the
+    PandaSet camera.
+    """
 
     dataset: Literal["synthetic", "semantic_kitti", "pandaset"] = "synthetic"
     root: str = "data/synthetic"
@@ -56,6 +80,8 @@ class DataConfig(Section):
     valid_sequences: list[str] = ["08"]
     num_workers: int = Field(0, ge=0)
     skip_bad_samples: bool = False
+    label_config: str | None = None
+    camera_name: str = "front_camera"
 
 
 #: Training classes (ignore class 0 included) of each data set, for the class-count check.

@@ -1,0 +1,227 @@
+"""``pyfu data``: generate the synthetic data set, derive the overlap crop, render a sample.
+
+* ``pyfu data synth --out DIR`` — synthetic street scenes in the SemanticKITTI layout.
+* ``pyfu data overlap --dataset ROOT --sequences 08`` — the range-view window the camera sees,
+  from the calibration and the scans, printed as a recipe ``data.overlap`` entry.
+* ``pyfu data render --dataset ROOT --sequence 00 --frame 0 --out picture.png`` — camera image
+  with the projected points, camera labels, and the range image by label and by range, stacked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..errors import DataError
+
+
+def _image_size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected HEIGHTxWIDTH, e.g. 376x1241, got {text!r}") from None
+    if h < 1 or w < 1:
+        raise argparse.ArgumentTypeError("image size must be positive")
+    return h, w
+
+
+def _range_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--height", type=int, help="range-image rows (default: the synthetic set's beams, else 64)")
+    parser.add_argument("--width", type=int, help="range-image columns (default: the synthetic set's, else 2048)")
+    parser.add_argument("--fov-up", type=float, help="degrees (default: the synthetic set's top beam, else 3)")
+    parser.add_argument("--fov-down", type=float, help="degrees (default: the synthetic set's bottom beam, else -25)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``data`` command group."""
+    parser = subparsers.add_parser("data", help="synthetic data set, overlap crop, sample pictures",
+                                   description="Data set tools: generate, inspect, derive the overlap crop.")
+    sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
+
+    synth = sub.add_parser("synth", help="generate synthetic street scenes in the SemanticKITTI layout",
+                           description="Procedural street scenes scanned by a multi-beam lidar and rendered by a "
+                           "KITTI-like camera, written as ROOT/sequences/XX/{velodyne,labels,image_2,image_2_labels,"
+                           "calib.txt,poses.txt} plus ROOT/stats.json (range-image normalisation).")
+    synth.add_argument("--out", required=True, type=Path, metavar="DIR", help="output root")
+    synth.add_argument("--sequences", default="00,08", help="comma-separated sequence names (default: 00,08)")
+    synth.add_argument("--scans", type=int, default=100, help="scans per sequence (default: 100)")
+    synth.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    synth.add_argument("--beams", type=int, default=64, help="lidar beams, +2° ... -24.8° (default: 64)")
+    synth.add_argument("--columns", type=int, default=2048, help="firings per revolution (default: 2048)")
+    synth.add_argument("--image-size", type=_image_size, default=(376, 1241), metavar="HxW",
+                       help="camera image size (default: 376x1241)")
+    synth.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
+                       help="worker processes (default: up to 2)")
+    synth.set_defaults(func=run_synth)
+
+    overlap = sub.add_parser("overlap", help="overlap crop of the range view from calibration and scans",
+                             description="Project the scans of the given sequences into the camera and print the "
+                             "range-view window that holds every point the camera sees (a recipe data.overlap).")
+    overlap.add_argument("--dataset", required=True, type=Path, metavar="ROOT")
+    overlap.add_argument("--sequences", nargs="+", default=["08"], metavar="XX", help="sequences (default: 08)")
+    _range_arguments(overlap)
+    overlap.add_argument("--max-scans", type=int, default=50, help="scans used per sequence, spread evenly (default: 50)")
+    overlap.add_argument("--margin", type=int, default=0, help="extra pixels on every side (default: 0)")
+    overlap.add_argument("--centred", action="store_true",
+                         help="widen the crop to be symmetric about the range image's centre column")
+    overlap.add_argument("--json", action="store_true", help="print JSON")
+    overlap.set_defaults(func=run_overlap)
+
+    render = sub.add_parser("render", help="picture of one sample: camera, camera labels, range view",
+                            description="Stack the camera image (with the projected points coloured by label), the "
+                            "camera labels when present, and the range image coloured by label and by range.")
+    render.add_argument("--dataset", required=True, type=Path, metavar="ROOT")
+    render.add_argument("--sequence", default="00")
+    render.add_argument("--frame", type=int, default=0)
+    render.add_argument("--out", required=True, type=Path, metavar="PNG")
+    _range_arguments(render)
+    render.add_argument("--overlap", metavar="TOP,LEFT,H,W", help="draw this crop on the range panels")
+    render.add_argument("--config", default="semantic-kitti", help="label configuration (default: semantic-kitti)")
+    render.set_defaults(func=run_render)
+
+
+def _range_view(args: argparse.Namespace, root: Path) -> dict:
+    from ..data.synthetic.writer import read_stats
+
+    stats = read_stats(root)
+    scanner = (stats or {}).get("generator", {}).get("scanner", {})
+    return {
+        "height": args.height or scanner.get("beams", 64),
+        "width": args.width or scanner.get("columns", 2048),
+        "fov_up": args.fov_up if args.fov_up is not None else scanner.get("elevation_up_deg", 3.0),
+        "fov_down": args.fov_down if args.fov_down is not None else scanner.get("elevation_down_deg", -25.0),
+    }
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from ..data.synthetic import ScannerConfig, SynthConfig, write_dataset
+    from ..data.synthetic.writer import parse_sequences
+
+    if args.scans < 1 or args.beams < 2 or args.columns < 8:
+        raise DataError("need --scans >= 1, --beams >= 2 and --columns >= 8")
+    config = SynthConfig(sequences=parse_sequences(args.sequences), scans=args.scans, seed=args.seed,
+                         scanner=ScannerConfig(beams=args.beams, columns=args.columns), image_hw=args.image_size)
+    total = len(config.sequences) * config.scans
+    with tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
+        stats = write_dataset(args.out, config, workers=max(1, args.workers), progress=bar.update)
+    rate = total / max(bar.format_dict["elapsed"], 1e-9)
+    print(f"wrote {total} scans ({', '.join(config.sequences)}) to {args.out} at {rate:.1f} scans/s")
+    print(f"range-image normalisation (stats.json): means {stats['means']} stds {stats['stds']}")
+    return 0
+
+
+def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: int):
+    from ..geometry.calibration import load_kitti_calib
+    from ..geometry.camera import project_to_image
+    from ..geometry.spherical import spherical_projection
+    from ..data.semantic_kitti import list_frames, read_scan
+    from .eval_labels_cmd import image_size
+
+    for seq in sequences:
+        frames = list_frames(root, seq)
+        if not frames:
+            raise DataError(f"{root / 'sequences' / seq / 'velodyne'}: no scans")
+        calib = load_kitti_calib(frames[0].calib)
+        picks = np.unique(np.linspace(0, len(frames) - 1, min(max_scans, len(frames))).round().astype(int))
+        for i in picks:
+            frame = frames[i]
+            points = read_scan(frame.scan)
+            proj = spherical_projection(points[:, :3], points[:, 3], height=view["height"], width=view["width"],
+                                        fov_up=view["fov_up"], fov_down=view["fov_down"])
+            _, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image_size(frame.image))
+            yield proj, in_view
+
+
+def run_overlap(args: argparse.Namespace) -> int:
+    from ..geometry.camera import overlap_crop_from_scans
+    from ..specs import Crop
+
+    view = _range_view(args, args.dataset)
+    sequences = [s for item in args.sequences for s in item.split(",") if s]
+    crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans), args.margin)
+    if args.centred:
+        half = max(view["width"] / 2 - crop.left, crop.left + crop.width - view["width"] / 2)
+        left = max(int(np.floor(view["width"] / 2 - half)), 0)
+        crop = Crop(crop.top, left, crop.height, min(view["width"] - 2 * left, view["width"]))
+    centred = 2 * crop.left + crop.width == view["width"]
+    result = {"overlap": {"top": crop.top, "left": crop.left, "height": crop.height, "width": crop.width},
+              "range_image": {"height": view["height"], "width": view["width"],
+                              "fov_up_deg": view["fov_up"], "fov_down_deg": view["fov_down"]},
+              "centred": centred}
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    o, r = result["overlap"], result["range_image"]
+    print(f"# overlap of {', '.join(sequences)} in a {r['height']}x{r['width']} range view "
+          f"(fov {r['fov_up_deg']:+g}° ... {r['fov_down_deg']:+g}°); horizontally centred: {'yes' if centred else 'no'}")
+    print("data:")
+    print(f"  range_image: {{height: {r['height']}, width: {r['width']}, fov_up_deg: {r['fov_up_deg']}, "
+          f"fov_down_deg: {r['fov_down_deg']}}}")
+    print(f"  overlap: {{top: {o['top']}, left: {o['left']}, height: {o['height']}, width: {o['width']}}}")
+    return 0
+
+
+def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np.ndarray:
+    """Resize an RGB panel to ``width`` (nearest, rows at least ``min_row_px`` tall) and title it."""
+    h, w = image.shape[:2]
+    height = max(int(round(h * width / w)), h * min_row_px)
+    panel = cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST)
+    bar = np.full((18, width, 3), 255, dtype=np.uint8)
+    cv2.putText(bar, title, (4, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.concatenate([bar, panel], axis=0)
+
+
+def run_render(args: argparse.Namespace) -> int:
+    from ..data._io import read_image, write_image_atomic
+    from ..data.label_config import load_label_config
+    from ..data.semantic_kitti import frame_paths, read_label, read_scan
+    from ..geometry.calibration import load_kitti_calib
+    from ..geometry.camera import project_to_image
+    from ..geometry.spherical import spherical_projection
+
+    labels_cfg = load_label_config(args.config)
+    paths = frame_paths(args.dataset, args.sequence, args.frame)
+    points = read_scan(paths.scan)
+    train = (labels_cfg.map_labels(read_label(paths.label, len(points))[0]) if paths.label.exists()
+             else np.zeros(len(points), dtype=np.int64))
+    view = _range_view(args, args.dataset)
+    proj = spherical_projection(points[:, :3], points[:, 3], height=view["height"], width=view["width"],
+                                fov_up=view["fov_up"], fov_down=view["fov_down"])
+    width = max(view["width"], 640)
+    panels = []
+    if paths.image.is_file():
+        image = read_image(paths.image)[:, :, ::-1].copy()
+        calib = load_kitti_calib(paths.calib)
+        uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
+        overlay = image.copy()
+        pix = np.floor(uv[in_view]).astype(int)
+        overlay[pix[:, 1], pix[:, 0]] = labels_cfg.colourise(train[in_view])
+        width = max(width, image.shape[1])
+        panels.append(_panel(overlay, width, f"camera {paths.image.name} + projected points (by label)"))
+        if paths.camera_label.is_file():
+            cam = labels_cfg.map_labels(read_image(paths.camera_label, cv2.IMREAD_UNCHANGED))
+            panels.append(_panel(labels_cfg.colourise(cam), width, "camera labels"))
+    range_labels = np.where(proj.mask, train[np.maximum(proj.index_image, 0)], 0)
+    by_label = labels_cfg.colourise(range_labels)
+    depth = np.clip(proj.range_image / 60.0, 0, 1)
+    by_range = cv2.applyColorMap((255 * (1 - depth)).astype(np.uint8), cv2.COLORMAP_TURBO)[:, :, ::-1].copy()
+    by_range[~proj.mask] = 0
+    if args.overlap:
+        top, left, h, w = (int(v) for v in args.overlap.split(","))
+        for img in (by_label, by_range):
+            cv2.rectangle(img, (left, top), (left + w - 1, top + h - 1), (255, 255, 255), 1)
+    rows = 4  # range rows at least 4 px tall: the range view is very wide
+    panels.append(_panel(by_label, width, f"range image {view['height']}x{view['width']} by label", rows))
+    panels.append(_panel(by_range, width, "range image by range (near red, far blue, empty black)", rows))
+    picture = np.concatenate(panels, axis=0)
+    write_image_atomic(args.out, cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
+    print(f"wrote {args.out} ({picture.shape[1]}x{picture.shape[0]})")
+    return 0

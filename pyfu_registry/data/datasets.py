@@ -1,0 +1,367 @@
+"""Torch data sets producing the per-sample dicts of docs/architecture.md, and their ``collate``.
+
+* :class:`FusionDataset` — lidar (+ camera and projection mapping) samples from a SemanticKITTI
+  layout root (SemanticKITTI itself and the synthetic set) or a PandaSet root. ``purpose``
+  ``"lidar"`` leaves the camera out; ``"fusion"`` adds ``camera_image`` and ``mapping``.
+* :class:`CameraDataset` — camera image + camera labels: the synthetic set's rendered labels
+  (``image_2_labels``) or the KITTI semantic benchmark (``data.camera_root``).
+* :func:`collate` — stacks fixed-size tensors and pads per-point arrays to the batch maximum.
+* :func:`build_dataset` — the factory the training engine calls.
+
+Camera images are brought to ``data.camera_image`` by :func:`~.transforms.fit_camera` (top-left
+anchored crop / pad), so pixel coordinates, calibration and projected points are unchanged.
+Augmentation randomness is drawn from torch's RNG, so ``torch.manual_seed`` and DataLoader
+worker seeding make it reproducible and different per worker.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from ..errors import DataError
+from ..geometry.calibration import load_kitti_calib
+from ..geometry.camera import project_to_image, projection_mapping
+from ..geometry.spherical import (
+    SEMANTIC_KITTI_MEANS, SEMANTIC_KITTI_STDS, SphericalProjection, normalise_range_image, spherical_projection,
+)
+from ..specs import Crop
+from . import kitti_semantic, pandaset
+from ._io import read_image
+from .config import DataConfig
+from .label_config import DATASET_LABEL_CONFIG, LabelConfig, load_label_config
+from .semantic_kitti import POINT_BYTES, FramePaths, list_frames, read_label, read_scan
+from .synthetic.writer import read_stats
+from .transforms import (
+    augment_camera, augment_options, fit_camera, flip_camera, flip_projection, normalise_camera, random_range_crop,
+)
+
+PURPOSES = ("fusion", "lidar", "camera")
+#: Per-point keys padded by :func:`collate`, with their padding value.
+POINT_KEYS = {"proj_x": 0, "proj_y": 0, "unproj_range": 0.0, "point_labels": 0, "point_in_fov": False}
+
+
+def _rng() -> np.random.Generator:
+    """A numpy generator seeded from torch's RNG (per DataLoader worker, reproducible)."""
+    return np.random.default_rng(int(torch.randint(0, 2**62, (1,)).item()))
+
+
+def normalisation(config: DataConfig) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """Range-image means / stds: the recipe's, else ``ROOT/stats.json``, else SemanticKITTI's."""
+    if config.range_image.means is not None:
+        return tuple(config.range_image.means), tuple(config.range_image.stds)
+    stats = read_stats(config.root)
+    if stats is not None:
+        return tuple(stats["means"]), tuple(stats["stds"])
+    return SEMANTIC_KITTI_MEANS, SEMANTIC_KITTI_STDS
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One loaded frame, before projection: points in the sensor frame and what the camera sees."""
+
+    points: np.ndarray
+    labels: np.ndarray                # training ids per point
+    image: np.ndarray | None          # RGB uint8, original size
+    pixels_uv: np.ndarray | None      # per point, continuous pixel position (NaN out of view)
+    in_view: np.ndarray | None
+    meta: dict[str, Any]
+
+
+class _KittiLayoutSource:
+    """Frames of a SemanticKITTI-layout root (SemanticKITTI and synthetic)."""
+
+    def __init__(self, root: Path, sequences: Sequence[str], labels: LabelConfig, camera: bool) -> None:
+        self.root, self.labels, self.camera = root, labels, camera
+        self.frames: list[FramePaths] = [f for seq in sequences for f in list_frames(root, seq)]
+        self._calib: dict[str, Any] = {}
+
+    def problem(self, frame: FramePaths) -> str | None:
+        """Cheap checks from file sizes and existence; a message naming the file, or None."""
+        size = frame.scan.stat().st_size
+        if size % POINT_BYTES:
+            return f"{frame.scan}: size {size} bytes is not a multiple of {POINT_BYTES} (truncated scan?)"
+        if frame.label.exists() and frame.label.stat().st_size != size // POINT_BYTES * 4:
+            return f"{frame.label}: {frame.label.stat().st_size // 4} labels for a scan of {size // POINT_BYTES} points"
+        if self.camera:
+            if not frame.calib.is_file():
+                return f"{frame.calib}: calibration file is missing"
+            if not frame.image.is_file():
+                return f"{frame.image}: camera image is missing"
+        return None
+
+    def calib(self, frame: FramePaths):
+        if frame.sequence not in self._calib:
+            self._calib[frame.sequence] = load_kitti_calib(frame.calib)
+        return self._calib[frame.sequence]
+
+    def load(self, index: int) -> _Frame:
+        frame = self.frames[index]
+        points = read_scan(frame.scan)
+        if frame.label.exists():
+            semantic, _ = read_label(frame.label, len(points))
+            labels = self.labels.map_labels(semantic)
+        else:
+            labels = np.zeros(len(points), dtype=np.int64)
+        image = uv = in_view = None
+        if self.camera:
+            image = read_image(frame.image)[:, :, ::-1]
+            calib = self.calib(frame)
+            uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
+        elif frame.calib.is_file() and frame.image.is_file():
+            # Lidar-only samples still say which points the camera sees (overlap evaluation);
+            # the image size comes from the PNG header, without decoding the image.
+            calib = self.calib(frame)
+            uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, _png_size(frame.image))
+        meta = {"sequence": frame.sequence, "frame": frame.frame, "scan": str(frame.scan),
+                "label": str(frame.label), "image": str(frame.image)}
+        return _Frame(points, labels, image, uv, in_view, meta)
+
+
+def _png_size(path: Path) -> tuple[int, int]:
+    """``(height, width)`` from a PNG's header."""
+    with open(path, "rb") as handle:
+        header = handle.read(24)
+    if len(header) < 24 or header[:8] != b"\x89PNG\r\n\x1a\n":
+        raise DataError(f"{path}: not a PNG image")
+    return int.from_bytes(header[20:24], "big"), int.from_bytes(header[16:20], "big")
+
+
+class _PandaSetSource:
+    """Frames of a PandaSet root (``ROOT/SEQ/...``)."""
+
+    def __init__(self, root: Path, sequences: Sequence[str], labels: LabelConfig, camera: bool, camera_name: str) -> None:
+        self.root, self.labels, self.camera, self.camera_name = root, labels, camera, camera_name
+        self.frames = [(str(seq), i) for seq in sequences for i in pandaset.list_frames(root / str(seq))]
+
+    def problem(self, frame: tuple[str, int]) -> str | None:
+        files = pandaset.frame_files(self.root / frame[0], frame[1], self.camera_name)
+        needed = ["lidar", "lidar_poses", "semseg"] + (["image", "intrinsics", "camera_poses"] if self.camera else [])
+        for key in needed:
+            if not files[key].is_file():
+                return f"{files[key]}: file is missing"
+        return None
+
+    def load(self, index: int) -> _Frame:
+        seq, i = self.frames[index]
+        files = pandaset.frame_files(self.root / seq, i, self.camera_name)
+        # Lidar-only samples load the camera too when it is there: point_in_fov needs its geometry.
+        camera = self.camera or (files["image"].is_file() and files["camera_poses"].is_file())
+        data = pandaset.load_frame(self.root / seq, i, camera=self.camera_name if camera else None)
+        if not self.camera:
+            data = replace(data, image=None)
+        labels = self.labels.map_labels(data.raw_labels, source=data.paths["semseg"])
+        meta = {"sequence": seq, "frame": f"{i:02d}", "scan": data.paths["lidar"],
+                "label": data.paths["semseg"], "image": data.paths["image"]}
+        return _Frame(data.points, labels, data.image, data.pixels_uv, data.in_view, meta)
+
+
+def _checked(items: list, problem, skip: bool, what: str) -> list:
+    """Keep the items without a problem; raise on the first problem unless ``skip``."""
+    kept, bad = [], []
+    for item in items:
+        message = problem(item)
+        if message is None:
+            kept.append(item)
+        elif skip:
+            bad.append(message)
+        else:
+            raise DataError(message)
+    if bad:
+        warnings.warn(f"skipped {len(bad)} bad {what} sample(s) of {len(items)}; first: {bad[0]}", stacklevel=3)
+    return kept
+
+
+class FusionDataset(Dataset):
+    """Range-view samples (``purpose="lidar"``) or fusion samples (``"fusion"``) of one split.
+
+    ``augment``: ``flip`` (probability; range view, camera and mapping together) and, for the
+    lidar purpose only, ``crop`` (random range-view window ``(h, w)``).
+    """
+
+    def __init__(self, config: DataConfig, sequences: Sequence[str], purpose: str = "fusion",
+                 augment: Mapping | None = None, root: str | Path | None = None) -> None:
+        if purpose not in ("fusion", "lidar"):
+            raise ValueError(f"FusionDataset purpose must be 'fusion' or 'lidar', got {purpose!r}")
+        self.config, self.purpose = config, purpose
+        self.augment = augment_options(augment)
+        if purpose == "fusion" and self.augment["crop"] is not None:
+            raise ValueError("no random crop in the fusion stage: the overlap crop is fixed (data.overlap)")
+        self.root = Path(root if root is not None else config.root)
+        self.labels = load_label_config(config.label_config or DATASET_LABEL_CONFIG[config.dataset])
+        camera = purpose == "fusion"
+        if not self.root.is_dir():
+            raise DataError(f"{self.root}: data set root is missing")
+        if config.dataset == "pandaset":
+            self.source: Any = _PandaSetSource(self.root, sequences, self.labels, camera, config.camera_name)
+        else:
+            self.source = _KittiLayoutSource(self.root, sequences, self.labels, camera)
+        self.source.frames = _checked(self.source.frames, self.source.problem, config.skip_bad_samples, config.dataset)
+        self.means, self.stds = normalisation(config)
+        self.crop: Crop = config.overlap.crop()
+        ri = config.range_image
+        if not self.crop.fits((ri.height, ri.width)):
+            raise DataError(f"data.overlap {self.crop} does not fit the {ri.height}x{ri.width} range image")
+
+    def __len__(self) -> int:
+        return len(self.source.frames)
+
+    def project(self, points: np.ndarray) -> SphericalProjection:
+        """Spherical projection with the configured range view."""
+        ri = self.config.range_image
+        return spherical_projection(points[:, :3], points[:, 3], height=ri.height, width=ri.width,
+                                    fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        frame = self.source.load(index)
+        rng = _rng() if (self.augment["flip"] or self.augment["crop"]) else None
+        proj = self.project(frame.points)
+        image, uv, in_view = frame.image, frame.pixels_uv, frame.in_view
+        hw = (self.config.camera_image.height, self.config.camera_image.width)
+        if image is not None:
+            image, _ = fit_camera(image, None, hw)
+        if uv is not None:
+            # Points beyond the configured image size fall on cut-off pixels: not in view.
+            inside = np.nan_to_num(uv, nan=-1.0)
+            in_view = in_view & (inside[:, 0] < hw[1]) & (inside[:, 1] < hw[0])
+        if rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"]:
+            proj = flip_projection(proj)
+            if image is not None:
+                image, uv, _ = flip_camera(image, uv)
+        range_labels = np.where(proj.mask, frame.labels[np.maximum(proj.index_image, 0)], 0)
+        range_image = normalise_range_image(proj, self.means, self.stds)
+        proj_x, proj_y = proj.proj_x, proj.proj_y
+        point_labels = frame.labels
+        if self.purpose == "lidar" and self.augment["crop"] is not None:
+            window = random_range_crop(proj.height, proj.width, self.augment["crop"], rng)
+            rows = slice(window.top, window.top + window.height)
+            cols = slice(window.left, window.left + window.width)
+            range_image, range_labels = range_image[:, rows, cols], range_labels[rows, cols]
+            inside = ((proj_x >= window.left) & (proj_x < window.left + window.width)
+                      & (proj_y >= window.top) & (proj_y < window.top + window.height))
+            proj_x = np.clip(proj_x - window.left, 0, window.width - 1)
+            proj_y = np.clip(proj_y - window.top, 0, window.height - 1)
+            point_labels = np.where(inside, point_labels, 0)
+        sample: dict[str, Any] = {
+            "range_image": torch.from_numpy(np.ascontiguousarray(range_image)),
+            "range_labels": torch.from_numpy(np.ascontiguousarray(range_labels, dtype=np.int64)),
+            "proj_x": torch.from_numpy(proj_x.astype(np.int64)),
+            "proj_y": torch.from_numpy(proj_y.astype(np.int64)),
+            "unproj_range": torch.from_numpy(proj.unproj_range.astype(np.float32)),
+            "point_labels": torch.from_numpy(point_labels.astype(np.int64)),
+            "point_in_fov": torch.from_numpy(in_view.astype(bool)) if in_view is not None
+            else torch.zeros(len(frame.points), dtype=torch.bool),
+            "meta": frame.meta,
+        }
+        if self.purpose == "fusion":
+            mapping = projection_mapping(proj, uv, in_view, self.crop, hw)
+            sample["camera_image"] = normalise_camera(image)
+            sample["mapping"] = torch.from_numpy(mapping)
+        return sample
+
+
+class CameraDataset(Dataset):
+    """Camera images and camera training ids of one split.
+
+    With ``data.camera_root`` set: the KITTI semantic benchmark (Cityscapes classes + ignore,
+    images 0-149 train / 150-199 valid). Otherwise the data set's own camera labels: the synthetic
+    set's ``image_2_labels/*.png`` (raw SemanticKITTI ids, mapped by its label configuration).
+    ``augment``: ``flip``, ``blur``, ``crop`` (output size ``(h, w)``), ``rotation_deg``.
+    Without a crop the image is brought to ``data.camera_image``.
+    """
+
+    def __init__(self, config: DataConfig, split: str, augment: Mapping | None = None) -> None:
+        self.config = config
+        self.augment = augment_options(augment)
+        if config.camera_root:
+            self.items = kitti_semantic.list_pairs(config.camera_root, split)
+            self.labels = load_label_config("cityscapes")
+            self.kind = "kitti_semantic"
+        else:
+            if config.dataset == "pandaset":
+                raise DataError("PandaSet has no camera labels: set data.camera_root to a KITTI semantic folder")
+            self.labels = load_label_config(config.label_config or DATASET_LABEL_CONFIG[config.dataset])
+            sequences = config.train_sequences if split == "train" else config.valid_sequences
+            frames = [f for seq in sequences for f in list_frames(config.root, seq)]
+            self.items = [(f.image, f.camera_label) for f in frames]
+            self.kind = "kitti_layout"
+        self.items = _checked(self.items, self._problem, config.skip_bad_samples, "camera")
+
+    @staticmethod
+    def _problem(item: tuple[Path, Path]) -> str | None:
+        for path in item:
+            if not Path(path).is_file():
+                return f"{path}: {'camera image' if path == item[0] else 'camera label image'} is missing"
+        return None
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        image_path, label_path = self.items[index]
+        if self.kind == "kitti_semantic":
+            image, labels = kitti_semantic.read_pair(image_path, label_path)
+        else:
+            image = read_image(image_path)[:, :, ::-1]
+            raw = read_image(label_path, cv2.IMREAD_UNCHANGED)
+            if raw.shape != image.shape[:2]:
+                raise DataError(f"{label_path}: label size {raw.shape} differs from image size {image.shape[:2]}")
+            labels = self.labels.map_labels(raw, source=label_path)
+        a = self.augment
+        if a["flip"] or a["blur"] or a["crop"] is not None or a["rotation_deg"]:
+            image, labels = augment_camera(image, labels, _rng(), flip=a["flip"], blur=a["blur"],
+                                           crop=a["crop"], rotation_deg=a["rotation_deg"])
+        if a["crop"] is None:
+            image, labels = fit_camera(image, labels, (self.config.camera_image.height, self.config.camera_image.width))
+        return {
+            "camera_image": normalise_camera(image),
+            "camera_labels": torch.from_numpy(np.ascontiguousarray(labels, dtype=np.int64)),
+            "meta": {"image": str(image_path), "label": str(label_path)},
+        }
+
+
+def collate(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Batch samples: stack tensors, pad per-point arrays to the longest scan, add ``num_points``."""
+    if not samples:
+        raise ValueError("collate needs at least one sample")
+    keys = set(samples[0])
+    for sample in samples[1:]:
+        if set(sample) != keys:
+            raise ValueError(f"samples disagree on their keys: {sorted(keys ^ set(sample))}")
+    batch: dict[str, Any] = {}
+    point_keys = [k for k in POINT_KEYS if k in keys]
+    if point_keys:
+        counts = [int(s[point_keys[0]].shape[0]) for s in samples]
+        longest = max(counts)
+        for key in point_keys:
+            first = samples[0][key]
+            out = torch.full((len(samples), longest), POINT_KEYS[key], dtype=first.dtype)
+            for i, sample in enumerate(samples):
+                out[i, :counts[i]] = sample[key]
+            batch[key] = out
+        batch["num_points"] = torch.tensor(counts, dtype=torch.int64)
+    for key in sorted(keys - set(point_keys) - {"meta"}):
+        batch[key] = torch.stack([s[key] for s in samples])
+    batch["meta"] = [s.get("meta", {}) for s in samples]
+    return batch
+
+
+def build_dataset(data_config: DataConfig, split: str, purpose: str, augment: Mapping | None = None) -> Dataset:
+    """The data set of ``split`` (``train`` / ``valid``) for a stage's ``purpose``
+    (``fusion`` / ``lidar`` / ``camera``), with the stage's augmentations (None for evaluation)."""
+    if split not in ("train", "valid"):
+        raise ValueError(f"split must be 'train' or 'valid', got {split!r}")
+    if purpose not in PURPOSES:
+        raise ValueError(f"purpose must be one of {PURPOSES}, got {purpose!r}")
+    if purpose == "camera":
+        return CameraDataset(data_config, split, augment)
+    sequences = data_config.train_sequences if split == "train" else data_config.valid_sequences
+    return FusionDataset(data_config, sequences, purpose, augment)

@@ -1,0 +1,130 @@
+"""PandaSet in its development kit's on-disk layout, reduced to what PyFu uses.
+
+``SEQ/lidar/NN.pkl.gz`` — pandas DataFrame, columns ``x, y, z`` (world frame), ``i`` (intensity
+0..255), ``t`` (time), ``d`` (0 = Pandar64 360°, 1 = front PandarGT); ``SEQ/lidar/poses.json``
+— one ``{position: {x, y, z}, heading: {w, x, y, z}}`` per frame (sensor -> world);
+``SEQ/camera/<camera>/NN.jpg`` with ``intrinsics.json`` (fx, fy, cx, cy) and ``poses.json``;
+``SEQ/annotations/semseg/NN.pkl.gz`` — DataFrame with a ``class`` column in point order, and
+``classes.json`` (id -> name, 42 classes).
+
+PyFu keeps the Pandar64 points (``d == 0``), brings them back to the sensor frame with the lidar
+pose and groups the 42 classes into 14 (``resources/pandaset.yaml``). Remission is the intensity
+divided by 255.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..errors import DataError
+from ..geometry.pandaset_geometry import sensor_to_camera_pixels, world_to_sensor
+from ._io import read_image
+
+PANDAR64 = 0
+PANDAR_GT = 1
+#: Pandar64 range view (+15° ... -25°, 64 beams, 0.2° azimuth steps at 10 Hz).
+PANDAR64_RANGE_IMAGE = {"height": 64, "width": 1800, "fov_up_deg": 15.0, "fov_down_deg": -25.0}
+
+
+def _read_pickle(path: Path) -> pd.DataFrame:
+    if not path.is_file():
+        raise DataError(f"{path}: file is missing")
+    try:
+        frame = pd.read_pickle(path, compression="gzip")
+    except Exception as error:  # corrupt gzip / pickle: many exception types, all a bad file
+        raise DataError(f"{path}: cannot read the pickled DataFrame ({type(error).__name__}: {error})") from None
+    if not isinstance(frame, pd.DataFrame):
+        raise DataError(f"{path}: expected a pandas DataFrame, found {type(frame).__name__}")
+    return frame
+
+
+def _read_json(path: Path):
+    if not path.is_file():
+        raise DataError(f"{path}: file is missing")
+    try:
+        return json.loads(path.read_text())
+    except (ValueError, OSError) as error:
+        raise DataError(f"{path}: not valid JSON ({error})") from None
+
+
+def list_frames(sequence_dir: str | Path) -> list[int]:
+    """Frame indices of a sequence (from ``lidar/NN.pkl.gz``)."""
+    lidar = Path(sequence_dir) / "lidar"
+    if not lidar.is_dir():
+        raise DataError(f"{lidar}: lidar folder of the PandaSet sequence is missing")
+    return sorted(int(p.name.split(".")[0]) for p in lidar.glob("*.pkl.gz"))
+
+
+def read_classes(root_or_sequence: str | Path) -> dict[int, str]:
+    """``classes.json`` of a sequence's annotations (id -> name)."""
+    path = Path(root_or_sequence) / "annotations" / "semseg" / "classes.json"
+    return {int(k): str(v) for k, v in _read_json(path).items()}
+
+
+@dataclass(frozen=True)
+class PandaSetFrame:
+    """One frame in the lidar sensor frame: Pandar64 points (x, y, z, remission), raw class ids,
+    and the front camera's pixel position of every point."""
+
+    points: np.ndarray            # N x 4 float32, sensor frame
+    raw_labels: np.ndarray | None  # N int64 PandaSet class ids, None without annotations
+    image: np.ndarray | None      # H x W x 3 uint8 RGB
+    pixels_uv: np.ndarray | None  # N x 2 float64, NaN out of view
+    in_view: np.ndarray | None    # N bool
+    paths: dict[str, str]
+
+
+def frame_files(sequence_dir: str | Path, frame: int, camera: str = "front_camera") -> dict[str, Path]:
+    """Paths of one frame's files."""
+    seq = Path(sequence_dir)
+    name = f"{int(frame):02d}"
+    cam = seq / "camera" / camera
+    return {
+        "lidar": seq / "lidar" / f"{name}.pkl.gz", "lidar_poses": seq / "lidar" / "poses.json",
+        "image": cam / f"{name}.jpg", "intrinsics": cam / "intrinsics.json", "camera_poses": cam / "poses.json",
+        "semseg": seq / "annotations" / "semseg" / f"{name}.pkl.gz",
+    }
+
+
+def _pose(path: Path, frame: int) -> dict:
+    poses = _read_json(path)
+    if not isinstance(poses, list) or frame >= len(poses):
+        raise DataError(f"{path}: no pose for frame {frame}")
+    return poses[frame]
+
+
+def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "front_camera",
+               labels: bool = True) -> PandaSetFrame:
+    """Read one frame: Pandar64 points in the sensor frame, their class ids, the camera image and
+    the points' pixel positions in it (``camera=None`` skips the camera)."""
+    files = frame_files(sequence_dir, frame, camera or "front_camera")
+    lidar = _read_pickle(files["lidar"])
+    missing = [c for c in ("x", "y", "z", "i", "d") if c not in lidar.columns]
+    if missing:
+        raise DataError(f"{files['lidar']}: missing column(s) {missing}")
+    keep = lidar["d"].to_numpy() == PANDAR64
+    lidar_pose = _pose(files["lidar_poses"], frame)
+    xyz_sensor = world_to_sensor(lidar[["x", "y", "z"]].to_numpy(dtype=np.float64)[keep], lidar_pose)
+    points = np.empty((len(xyz_sensor), 4), dtype=np.float32)
+    points[:, :3] = xyz_sensor
+    points[:, 3] = lidar["i"].to_numpy(dtype=np.float32)[keep] / 255.0
+    raw = None
+    if labels:
+        semseg = _read_pickle(files["semseg"])
+        if "class" not in semseg.columns:
+            raise DataError(f"{files['semseg']}: missing column 'class'")
+        if len(semseg) != len(lidar):
+            raise DataError(f"{files['semseg']}: {len(semseg)} labels for a sweep of {len(lidar)} points")
+        raw = semseg["class"].to_numpy().astype(np.int64)[keep]
+    image = uv = in_view = None
+    if camera is not None:
+        image = read_image(files["image"])[:, :, ::-1].copy()
+        intrinsics = _read_json(files["intrinsics"])
+        camera_pose = _pose(files["camera_poses"], frame)
+        uv, in_view = sensor_to_camera_pixels(points[:, :3], lidar_pose, camera_pose, intrinsics, image.shape[:2])
+    return PandaSetFrame(points, raw, image, uv, in_view, {k: str(v) for k, v in files.items()})
