@@ -1,0 +1,101 @@
+"""Core benchmark: static validation time, build time, and the forward time of the
+resolver-built model versus the same modules wired by hand in plain PyTorch.
+
+    .venv/bin/python benchmarks/bench_core.py [--recipe recipes/demo_cpu.yaml] [--batch 4] [--repeats 20]
+
+The hand-wired forward calls the very same leaf modules (backbones, alignment IRBs, fusion
+blocks, aggregation convs, head, classifier) with the data flow written out inline, so the
+ratio measures what the resolver's wiring costs. Both outputs are checked to be identical.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+
+from pyfu_registry import build_model, load_recipe, validate_recipe
+from pyfu_registry.geometry.resample import pool_mapping, resample_to_crop, resample_to_size, sample_camera_features
+from pyfu_registry.graph.modules import PyFuModel
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def hand_wired_forward(model: PyFuModel, range_image, camera_image, mapping):
+    """The PFB + PFH data flow written out by hand over the model's own leaf modules."""
+    net = model.fusion_network
+    crop = model.crop
+    lidar = model.lidar_backbone(range_image)
+    camera = model.camera_backbone(camera_image)
+    levels = net.pfb.fusion_modules
+    fused = []
+    for k, m in enumerate(levels):
+        grid_mapping = pool_mapping(mapping, m.grid_stride)
+        primary = resample_to_crop(lidar.pyramid[k], m.primary_stride, crop, m.grid_stride)
+        secondary = m.align(sample_camera_features(camera.pyramid[k], grid_mapping))
+        fused.append(m.block(torch.cat([primary, secondary], 1)))
+    down, up = list(fused), list(fused)
+    for k in range(len(up) - 2, -1, -1):
+        up[k] = up[k] + resample_to_size(up[k + 1], up[k].shape[-2:])
+    for k in range(1, len(down)):
+        down[k] = down[k] + resample_to_size(down[k - 1], down[k].shape[-2:])
+    pyramid = [conv(a + b) for conv, a, b in zip(net.pfb.outputs, up, down)]
+    features = net.head(pyramid)
+    lf_camera, lf_lidar = net.late_fusion
+    grid_mapping = pool_mapping(mapping, lf_camera.grid_stride)
+    features = lf_camera.block(torch.cat([features, lf_camera.align(sample_camera_features(camera.final, grid_mapping))], 1))
+    lidar_final = resample_to_crop(lidar.final, lf_lidar.secondary_stride, crop, lf_lidar.grid_stride)
+    features = lf_lidar.block(torch.cat([features, lf_lidar.align(lidar_final)], 1))
+    return F.interpolate(net.classifier(features), size=crop.size, mode="bilinear", align_corners=False)
+
+
+def median_time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default=str(REPO / "recipes" / "demo_cpu.yaml"))
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--repeats", type=int, default=20)
+    args = parser.parse_args()
+    torch.manual_seed(0)
+    recipe = load_recipe(args.recipe)
+    if recipe.model.fusion is None or not recipe.model.late_fusion and recipe.model.head.name != "pyramid_fusion":
+        raise SystemExit("this benchmark wires PFB + PFH by hand: use a pfb_pfh recipe")
+    validate_s = median_time(lambda: validate_recipe(recipe), args.repeats)
+    build_s = median_time(lambda: build_model(recipe), max(3, args.repeats // 4))
+    model = build_model(recipe).eval()
+    plan = validate_recipe(recipe)
+    b = args.batch
+    inputs = (torch.randn(b, 5, *plan.graph_input.range_hw), torch.randn(b, 3, *plan.graph_input.camera_hw),
+              torch.cat([torch.rand(b, 2, *plan.crop.size) * 2 - 1, (torch.rand(b, 1, *plan.crop.size) > 0.3).float()], 1))
+    with torch.inference_mode():
+        assert torch.equal(model(*inputs).logits, hand_wired_forward(model, *inputs)), "outputs differ"
+        # interleave the two so drift in machine load affects both alike
+        resolver, by_hand = [], []
+        for _ in range(3):
+            resolver.append(median_time(lambda: model(*inputs), args.repeats))
+            by_hand.append(median_time(lambda: hand_wired_forward(model, *inputs), args.repeats))
+    resolver_s, hand_s = statistics.median(resolver), statistics.median(by_hand)
+    print(f"recipe {recipe.name}, batch {b}, torch {torch.__version__}, {torch.get_num_threads()} threads")
+    print(f"{'measure':<34}{'time':>12}")
+    print(f"{'static validation':<34}{validate_s * 1e3:>10.2f} ms")
+    print(f"{'build (allocate + init weights)':<34}{build_s * 1e3:>10.2f} ms")
+    print(f"{'forward, resolver-built model':<34}{resolver_s * 1e3:>10.2f} ms")
+    print(f"{'forward, same modules by hand':<34}{hand_s * 1e3:>10.2f} ms")
+    print(f"{'ratio resolver / hand (goal <= 1.02)':<34}{resolver_s / hand_s:>12.3f}")
+
+
+if __name__ == "__main__":
+    main()
