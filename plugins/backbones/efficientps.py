@@ -88,6 +88,8 @@ class EfficientPS(CameraBackbone[EfficientPSParams]):
     name = "efficientps"
     summary = "EfficientPS semantic branch: EfficientNet-B5, 4-level two-way FPN, LSFE/DPC/MC semantic head"
     Params = EfficientPSParams
+    #: A small variant of the same network for the conformance kit (CPU, seconds).
+    conformance_params = {"width_mult": 0.25, "depth_mult": 0.25, "fpn_channels": 16, "head_channels": 8}
 
     def output_spec(self, params: EfficientPSParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = efficientnet_stages(params.width_mult, params.depth_mult)

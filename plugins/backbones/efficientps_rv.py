@@ -85,6 +85,8 @@ class EfficientPSRangeView(LidarBackbone[EfficientPSRangeViewParams]):
     name = "efficientps_rv"
     summary = "Range-view EfficientPS: EfficientNet-B1 (horizontal-only first downsamplings), 3-level FPN, semantic head"
     Params = EfficientPSRangeViewParams
+    #: A small variant of the same network for the conformance kit (CPU, seconds).
+    conformance_params = {"width_mult": 0.25, "depth_mult": 0.25, "fpn_channels": 16, "head_channels": 8}
 
     def output_spec(self, params: EfficientPSRangeViewParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = efficientnet_stages(params.width_mult, params.depth_mult, params.horizontal_only)

@@ -104,6 +104,8 @@ class PSPNet(CameraBackbone[PSPNetParams]):
     name = "pspnet"
     summary = "PSPNet: dilated ResNet-101 (output stride 8), pyramid pooling module (bins 1,2,3,6)"
     Params = PSPNetParams
+    #: A small variant of the same network for the conformance kit (CPU, seconds).
+    conformance_params = {"depth": 18, "ppm_channels": 16}
 
     def output_spec(self, params: PSPNetParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = resnet_stages(params.depth, DILATED)
