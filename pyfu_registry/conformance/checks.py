@@ -1,0 +1,387 @@
+"""The conformance checks: each one tests one promise a plugin makes, on small real tensors.
+
+A check gets a :class:`Subject` (the plugin, its parsed parameters, the input spec and the
+reference sizes), builds fresh modules from it as often as it needs, and either returns a
+one-line success message or raises :class:`PromiseBroken` with the numbers that show which
+promise was broken. Anything else the plugin raises is a failure of that check too.
+"""
+
+from __future__ import annotations
+
+import io
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import torch
+from pydantic import ValidationError
+from torch import nn
+
+from ..interfaces import KINDS, BackboneFeatures, Plugin, PluginParams
+from ..specs import BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec, Size
+from .inputs import (BATCH, InputSpec, declared_outputs, describe_input, example_inputs, first_samples,
+                     named_outputs, output_tensors)
+from .report import CheckResult
+
+BACKBONE_KINDS = ("lidar_backbone", "camera_backbone")
+#: Two eval forwards of one input must agree to this (CPU kernels are deterministic).
+REPEAT_ATOL = 1e-6
+#: Batch of one vs. sample 0 of a batch of two: kernels may block differently per batch size.
+BATCH_RTOL = 1e-4
+#: The unknown key the schema check feeds in.
+UNKNOWN_OPTION = "no_such_option"
+
+
+class PromiseBroken(AssertionError):
+    """A check found that the plugin does not do what it declares; the message has the numbers."""
+
+
+@dataclass
+class Subject:
+    """A plugin under test: parsed parameters, the input it is given, the sizes to try."""
+
+    label: str
+    plugin: Plugin
+    params: PluginParams
+    input_spec: InputSpec
+    sizes: tuple[Size, ...]
+
+    @property
+    def kind(self) -> str:
+        return self.plugin.kind
+
+    def build(self, seed: int = 0) -> nn.Module:
+        """A fresh module, initialised under ``seed`` without touching the global RNG."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            module = self.plugin.build(self.params, self.input_spec)
+        if not isinstance(module, nn.Module):
+            raise PromiseBroken(f"build() returned {type(module).__name__}, not a torch.nn.Module")
+        return module
+
+    def output_spec(self) -> BackboneSpec | FeatureSpec | HeadSpec:
+        return self.plugin.output_spec(self.params, self.input_spec)  # type: ignore[attr-defined]
+
+    @cached_property
+    def declared(self) -> dict[str, FeatureSpec]:
+        return declared_outputs(self.output_spec())
+
+    def inputs(self, size: Size | None = None, batch: int = BATCH) -> tuple[Any, ...]:
+        return example_inputs(self.input_spec, size or self.sizes[0], batch)
+
+    def outputs(self, module: nn.Module, args: tuple[Any, ...]) -> dict[str, Any]:
+        """Forward and name the results as the spec names them."""
+        return named_outputs(self.kind, module(*args))
+
+
+@dataclass(frozen=True)
+class Check:
+    """One promise: a name, a sentence, the kinds it applies to, and the function testing it."""
+
+    name: str
+    promise: str
+    run: Callable[[Subject], str]
+    kinds: tuple[str, ...] = KINDS
+
+    def applies_to(self, kind: str) -> bool:
+        return kind in self.kinds
+
+    def __call__(self, subject: Subject) -> CheckResult:
+        """Run on ``subject``; never raises for a plugin's fault (that is a failed result)."""
+        start = time.perf_counter()
+        try:
+            message, passed, detail = self.run(subject), True, ""
+        except PromiseBroken as broken:
+            message, passed, detail = str(broken), False, ""
+        except Exception as error:  # noqa: BLE001 - whatever the plugin raises fails this check
+            message = f"{self.promise}: raised {type(error).__name__}: {error}"
+            passed, detail = False, traceback.format_exc()
+        return CheckResult(self.name, passed, message, time.perf_counter() - start, detail)
+
+
+CHECKS: dict[str, Check] = {}
+
+
+def _check(name: str, promise: str, kinds: Iterable[str] = KINDS) -> Callable[[Callable[[Subject], str]], Callable[[Subject], str]]:
+    def register(run: Callable[[Subject], str]) -> Callable[[Subject], str]:
+        CHECKS[name] = Check(name, promise, run, tuple(kinds))
+        return run
+    return register
+
+
+def _hw(size: Iterable[int]) -> str:
+    return "×".join(str(int(s)) for s in size)
+
+
+def _max_diff(a: torch.Tensor, b: torch.Tensor) -> float:
+    return float((a.detach().double() - b.detach().double()).abs().max()) if a.numel() else 0.0
+
+
+def _shape_problems(subject: Subject, outputs: dict[str, Any], size: Size, batch: int) -> list[str]:
+    """Every way ``outputs`` differ from the declared specs for one input size."""
+    problems = []
+    declared = subject.declared
+    missing = [n for n in declared if n not in outputs]
+    extra = [n for n in outputs if n not in declared]
+    if missing or extra:
+        taps_declared = sum(n.startswith("pyramid") for n in declared)
+        taps_got = sum(n.startswith("pyramid") for n in outputs)
+        if taps_declared != taps_got:
+            problems.append(f"pyramid: declared {taps_declared} taps, got {taps_got}")
+    for name, spec in declared.items():
+        if name not in outputs:
+            continue
+        tensor = outputs[name]
+        if not isinstance(tensor, torch.Tensor):
+            problems.append(f"{name}: expected a tensor, got {type(tensor).__name__}")
+            continue
+        expected_hw = spec.size(size)
+        if tensor.dim() != 4:
+            problems.append(f"{name}: declared {spec} → B×C×H×W, got a {tensor.dim()}-d tensor {tuple(tensor.shape)}"
+                            f" for {describe_input(subject.input_spec, size)}")
+            continue
+        got_b, got_c, got_h, got_w = tensor.shape
+        if (got_c, got_h, got_w) != (spec.channels, *expected_hw):
+            problems.append(f"{name}: declared {spec} → {_hw(expected_hw)} for {describe_input(subject.input_spec, size)}, "
+                            f"got {got_c} channels {got_h}×{got_w}")
+        if got_b != batch:
+            problems.append(f"{name}: batch of {batch} in, batch of {got_b} out")
+        if not tensor.is_floating_point():
+            problems.append(f"{name}: expected a floating-point tensor, got {tensor.dtype}")
+    return problems
+
+
+# -- static side ----------------------------------------------------------------------
+@_check("params_schema", "the parameter model rejects unknown options")
+def check_params_schema(subject: Subject) -> str:
+    raw = {**subject.params.model_dump(), UNKNOWN_OPTION: 1}
+    try:
+        type(subject.params).model_validate(raw)
+    except ValidationError as error:
+        if any(e["loc"] == (UNKNOWN_OPTION,) for e in error.errors()):
+            return f"{{{UNKNOWN_OPTION!r}: 1}} is rejected"
+        raise PromiseBroken(f"parsing the parameters plus {UNKNOWN_OPTION!r} failed, but not on that key: {error}") from None
+    raise PromiseBroken(f"{type(subject.params).__name__} accepted the unknown option {{{UNKNOWN_OPTION!r}: 1}}; "
+                        f"derive it from pyfu_registry.interfaces.PluginParams (extra='forbid')")
+
+
+@_check("static_spec", "output_spec is pure and keeps the kind's contract")
+def check_static_spec(subject: Subject) -> str:
+    spec, again = subject.output_spec(), subject.output_spec()
+    if spec != again:
+        raise PromiseBroken(f"output_spec gave {spec} then {again} for the same input")
+    problems = []
+    if subject.kind in BACKBONE_KINDS:
+        assert isinstance(subject.input_spec, BackboneInput)
+        if not isinstance(spec, BackboneSpec):
+            raise PromiseBroken(f"a backbone's output_spec must return BackboneSpec, got {type(spec).__name__}")
+        if not spec.pyramid:
+            problems.append("pyramid: declares no encoder taps")
+        for i, (fine, coarse) in enumerate(zip(spec.pyramid, spec.pyramid[1:])):
+            if coarse.stride[0] < fine.stride[0] or coarse.stride[1] < fine.stride[1]:
+                problems.append(f"pyramid[{i + 1}]: stride {coarse.stride} is finer than pyramid[{i}] {fine.stride} "
+                                f"(taps go fine to coarse)")
+        if spec.logits.channels != subject.input_spec.num_classes:
+            problems.append(f"logits: declared {spec.logits.channels} channels for num_classes={subject.input_spec.num_classes}")
+    elif subject.kind == "fusion_block":
+        assert isinstance(subject.input_spec, FusionBlockInput)
+        expected = FeatureSpec(subject.input_spec.out_channels, subject.input_spec.features.stride)
+        if spec != expected:
+            problems.append(f"output: declared {spec} for input {subject.input_spec.features} → "
+                            f"{subject.input_spec.out_channels} channels; a fusion block keeps the grid and emits "
+                            f"out_channels ({expected})")
+    else:
+        assert isinstance(subject.input_spec, HeadInput)
+        if not isinstance(spec, HeadSpec):
+            raise PromiseBroken(f"a head's output_spec must return HeadSpec, got {type(spec).__name__}")
+        finest = subject.input_spec.pyramid[0].stride
+        if spec.features.stride != finest:
+            problems.append(f"features: declared stride {spec.features.stride}, the finest pyramid level has {finest}")
+    if problems:
+        raise PromiseBroken("; ".join(problems))
+    return f"declares {', '.join(f'{n} {s}' for n, s in subject.declared.items())}"
+
+
+# -- runtime side ---------------------------------------------------------------------
+@_check("backbone_features", "forward returns BackboneFeatures with the declared taps", BACKBONE_KINDS)
+def check_backbone_features(subject: Subject) -> str:
+    module = subject.build().eval()
+    with torch.no_grad():
+        result = module(*subject.inputs())
+    if not isinstance(result, BackboneFeatures):
+        raise PromiseBroken(f"forward returned {type(result).__name__}; return "
+                            f"pyfu_registry.interfaces.BackboneFeatures(pyramid, final, logits)")
+    declared = sum(n.startswith("pyramid") for n in subject.declared)
+    if not isinstance(result.pyramid, tuple) or len(result.pyramid) != declared:
+        raise PromiseBroken(f"pyramid: declared {declared} taps, got {len(result.pyramid)} "
+                            f"({type(result.pyramid).__name__})")
+    return f"BackboneFeatures with {declared} pyramid taps"
+
+
+@_check("output_shapes", "every output has the declared channels and ceil-rule size")
+def check_output_shapes(subject: Subject) -> str:
+    module = subject.build().eval()
+    problems = []
+    for size in subject.sizes:
+        with torch.no_grad():
+            outputs = subject.outputs(module, subject.inputs(size))
+        problems += _shape_problems(subject, outputs, size, BATCH)
+    if problems:
+        raise PromiseBroken("; ".join(problems))
+    cases = " and ".join(describe_input(subject.input_spec, s) for s in subject.sizes)
+    return f"{len(subject.declared)} output(s) as declared for {cases}"
+
+
+@_check("gradients", "gradients reach every trainable parameter")
+def check_gradients(subject: Subject) -> str:
+    module = subject.build().train()
+    outputs = output_tensors(module(*subject.inputs()))
+    trainable = [(n, p) for n, p in module.named_parameters() if p.requires_grad]
+    if not trainable:
+        return "no trainable parameters"
+    loss = sum(t.float().mean() for t in outputs if t.is_floating_point() and t.requires_grad)
+    if not isinstance(loss, torch.Tensor):
+        raise PromiseBroken(f"{len(trainable)} trainable parameters, but no output requires grad")
+    loss.backward()
+    missing = [n for n, p in trainable if p.grad is None]
+    nonfinite = [n for n, p in trainable if p.grad is not None and not bool(p.grad.isfinite().all())]
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} of {len(trainable)} trainable parameters get no gradient from the outputs: "
+                        f"{', '.join(missing[:8])}{' …' if len(missing) > 8 else ''}")
+    if nonfinite:
+        problems.append(f"{len(nonfinite)} parameters get non-finite gradients: {', '.join(nonfinite[:8])}")
+    if problems:
+        raise PromiseBroken("; ".join(problems))
+    return f"all {len(trainable)} trainable parameters get a gradient"
+
+
+@_check("eval_deterministic", "eval mode is deterministic")
+def check_eval_deterministic(subject: Subject) -> str:
+    module = subject.build().eval()
+    args = subject.inputs()
+    with torch.no_grad():
+        first, second = subject.outputs(module, args), subject.outputs(module, args)
+    problems = []
+    for name, a in first.items():
+        b = second[name]
+        if a.shape != b.shape:
+            problems.append(f"{name}: two eval forwards of one input gave shapes {tuple(a.shape)} and {tuple(b.shape)}")
+        elif not torch.allclose(a, b, rtol=0.0, atol=REPEAT_ATOL):
+            problems.append(f"{name}: two eval forwards of one input differ by up to {_max_diff(a, b):.3g} "
+                            f"(tolerance {REPEAT_ATOL:.0e})")
+    if problems:
+        raise PromiseBroken("; ".join(problems))
+    return "two eval forwards agree"
+
+
+@_check("batch_independent", "in eval mode a sample's output does not depend on the rest of its batch")
+def check_batch_independent(subject: Subject) -> str:
+    module = subject.build().eval()
+    args = subject.inputs()
+    with torch.no_grad():
+        batched = subject.outputs(module, args)
+        single = subject.outputs(module, first_samples(args))
+    problems = []
+    for name, b in batched.items():
+        a, s = b[:1], single[name]
+        if a.shape != s.shape:
+            problems.append(f"{name}: batch of 2 gives sample shape {tuple(a.shape)}, batch of 1 gives {tuple(s.shape)}")
+            continue
+        tolerance = BATCH_RTOL * max(1.0, float(s.abs().max()) if s.numel() else 1.0)
+        if not torch.allclose(a, s, rtol=0.0, atol=tolerance):
+            problems.append(f"{name}: sample 0 of a batch of 2 differs from the batch-of-1 result by up to "
+                            f"{_max_diff(a, s):.3g} (tolerance {tolerance:.1e})")
+    if problems:
+        raise PromiseBroken("; ".join(problems))
+    return "sample 0 of a batch of 2 equals the batch-of-1 result"
+
+
+class _Host(nn.Module):
+    """The surrounding model of the freeze check: it is in train mode, its child is frozen."""
+
+    def __init__(self, frozen: nn.Module) -> None:
+        super().__init__()
+        self.frozen = frozen
+
+
+@_check("freeze", "a frozen module (no grad, eval) keeps its state while the model trains")
+def check_freeze(subject: Subject) -> str:
+    module = subject.build()
+    host = _Host(module)
+    # What the training engine does to a frozen backbone (train/freeze.py): the whole model
+    # goes to train mode, the frozen child back to eval with requires_grad off.
+    host.train()
+    module.requires_grad_(False)
+    module.eval()
+    before = {n: t.detach().clone() for n, t in module.state_dict().items()}
+    outputs = output_tensors(module(*subject.inputs()))
+    problems = []
+    training = [n or "<root>" for n, m in module.named_modules() if m.training]
+    if training:
+        problems.append(f"after module.eval() {len(training)} submodule(s) are in train mode: {', '.join(training[:5])}"
+                        f" (does the plugin override train()/eval() or switch modes in forward?)")
+    with_grad = sum(t.requires_grad for t in outputs)
+    if with_grad:
+        problems.append(f"{with_grad} output(s) still require grad with every parameter frozen")
+    after = module.state_dict()
+    for name, old in before.items():
+        new = after.get(name)
+        if new is None or new.shape != old.shape:
+            problems.append(f"{name}: disappeared or changed shape during a frozen forward")
+        elif not torch.equal(new, old):
+            if old.is_floating_point():
+                problems.append(f"{name}: changed by up to {_max_diff(old, new):.3g} during a frozen forward")
+            else:
+                problems.append(f"{name}: {old.flatten()[:1].tolist()} → {new.flatten()[:1].tolist()} during a frozen forward")
+    if problems:
+        raise PromiseBroken("; ".join(problems[:6]) + (f"; … {len(problems) - 6} more" if len(problems) > 6 else ""))
+    return f"no gradients, {len(before)} state entries unchanged by a frozen forward in a training model"
+
+
+@_check("state_dict", "a fresh build loads the state_dict strictly and gives identical eval outputs")
+def check_state_dict(subject: Subject) -> str:
+    trained = subject.build(seed=0).train()
+    with torch.no_grad():  # one train-mode forward so normalisation statistics move off their defaults
+        trained(*subject.inputs())
+    buffer = io.BytesIO()
+    torch.save(trained.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    fresh = subject.build(seed=1)
+    try:
+        fresh.load_state_dict(state, strict=True)
+    except RuntimeError as error:
+        raise PromiseBroken(f"a fresh build does not load the state_dict strictly: {error}") from None
+    args = subject.inputs(subject.sizes[-1])
+    trained.eval()
+    fresh.eval()
+    with torch.no_grad():
+        want, got = subject.outputs(trained, args), subject.outputs(fresh, args)
+    problems = [f"{n}: differs by up to {_max_diff(want[n], got[n]):.3g}" for n in want
+                if want[n].shape != got[n].shape or not torch.allclose(want[n], got[n], rtol=0.0, atol=REPEAT_ATOL)]
+    if problems:
+        raise PromiseBroken("a fresh build loaded with the state_dict gives other eval outputs (state kept outside "
+                            "the state_dict: a non-persistent buffer or a plain attribute?): " + "; ".join(problems))
+    return f"{len(state)} entries round-trip through torch.save/torch.load(weights_only=True)"
+
+
+@_check("bf16_autocast", "a bf16 autocast forward on the CPU gives finite outputs of the declared shapes")
+def check_bf16_autocast(subject: Subject) -> str:
+    module = subject.build().eval()
+    size = subject.sizes[0]
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        outputs = subject.outputs(module, subject.inputs(size))
+    problems = _shape_problems(subject, outputs, size, BATCH)
+    for name, tensor in outputs.items():
+        if isinstance(tensor, torch.Tensor) and tensor.is_floating_point():
+            bad = int((~tensor.float().isfinite()).sum())
+            if bad:
+                problems.append(f"{name}: {bad} of {tensor.numel()} values are not finite under bf16 autocast")
+    if problems:
+        raise PromiseBroken("under bf16 autocast: " + "; ".join(problems))
+    dtypes = sorted({str(t.dtype).removeprefix("torch.") for t in outputs.values() if isinstance(t, torch.Tensor)})
+    return f"finite outputs as declared ({', '.join(dtypes)})"
