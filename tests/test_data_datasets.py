@@ -131,3 +131,15 @@ def test_dataloader_two_workers_distributed_sampler(tiny_root):
     assert sum(b["range_image"].shape[0] for b in batches) == 3
     assert batches[0]["camera_image"].shape[1:] == (3, *TINY_IMAGE)
     assert batches[0]["num_points"].shape == (2,)
+
+
+def test_unknown_label_id_named_when_read(broken_root):
+    from pyfu_registry.data.semantic_kitti import read_label, write_label
+
+    label = broken_root / "sequences" / "00" / "labels" / "000000.label"
+    semantic, _ = read_label(label)
+    semantic[3] = 7   # not a SemanticKITTI id
+    write_label(label, semantic)
+    ds = build_dataset(tiny_data_config(broken_root), "train", "lidar")
+    with pytest.raises(DataError, match=r"000000.label.*\[7\]"):
+        ds[0]

@@ -108,7 +108,7 @@ class _KittiLayoutSource:
         points = read_scan(frame.scan)
         if frame.label.exists():
             semantic, _ = read_label(frame.label, len(points))
-            labels = self.labels.map_labels(semantic)
+            labels = self.labels.map_labels(semantic, source=frame.label, strict=True)
         else:
             labels = np.zeros(len(points), dtype=np.int64)
         image = uv = in_view = None
@@ -158,7 +158,7 @@ class _PandaSetSource:
         data = pandaset.load_frame(self.root / seq, i, camera=self.camera_name if camera else None)
         if not self.camera:
             data = replace(data, image=None)
-        labels = self.labels.map_labels(data.raw_labels, source=data.paths["semseg"])
+        labels = self.labels.map_labels(data.raw_labels, source=data.paths["semseg"], strict=True)
         meta = {"sequence": seq, "frame": f"{i:02d}", "scan": data.paths["lidar"],
                 "label": data.paths["semseg"], "image": data.paths["image"]}
         return _Frame(data.points, labels, data.image, data.pixels_uv, data.in_view, meta)
@@ -185,6 +185,12 @@ class FusionDataset(Dataset):
 
     ``augment``: ``flip`` (probability; range view, camera and mapping together) and, for the
     lidar purpose only, ``crop`` (random range-view window ``(h, w)``).
+
+    Bad files found from sizes and existence at construction (truncated scan, label count
+    mismatch, missing image or calibration) raise :class:`DataError` naming the file, or, with
+    ``data.skip_bad_samples``, are skipped with one counted warning. Faults only visible when a
+    sample is read (an undecodable image, a label id outside the learning map) raise
+    :class:`DataError` naming the file from ``__getitem__``.
     """
 
     def __init__(self, config: DataConfig, sequences: Sequence[str], purpose: str = "fusion",
@@ -314,7 +320,7 @@ class CameraDataset(Dataset):
             raw = read_image(label_path, cv2.IMREAD_UNCHANGED)
             if raw.shape != image.shape[:2]:
                 raise DataError(f"{label_path}: label size {raw.shape} differs from image size {image.shape[:2]}")
-            labels = self.labels.map_labels(raw, source=label_path)
+            labels = self.labels.map_labels(raw, source=label_path, strict=True)
         a = self.augment
         if a["flip"] or a["blur"] or a["crop"] is not None or a["rotation_deg"]:
             image, labels = augment_camera(image, labels, _rng(), flip=a["flip"], blur=a["blur"],

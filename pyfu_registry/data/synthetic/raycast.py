@@ -11,7 +11,7 @@ from .scene import BASE_COLOURS, MATERIAL_INDEX, PrimitiveSet, Scene
 _EPS = 1e-3
 #: Rays per chunk are chosen so that a chunk's rays × primitives matrices stay near this size.
 _CHUNK_ELEMENTS = 1 << 21
-_SECTORS = 64
+_RAYS_PER_SECTOR = 1024
 
 #: Ground colour (RGB in [0, 1]) per material index, for the ground plane's zones.
 _GROUND_COLOURS = np.zeros((len(MATERIAL_INDEX), 3))
@@ -125,18 +125,20 @@ def cast(scene: Scene, origin: np.ndarray, dirs: np.ndarray, *, max_range: float
     best_idx = np.zeros(n, dtype=np.int64)
     # Azimuth sectors: a ray is only tested against primitives whose bounding sphere, seen from
     # the origin, overlaps the ray's sector. This is what keeps rays × primitives small.
+    # About a thousand rays per sector (the result does not depend on the sector count).
+    sectors = int(np.clip(n // _RAYS_PER_SECTOR, 32, 1024))
     ray_az = np.arctan2(dirs[:, 1], dirs[:, 0])
-    sector = np.minimum(((ray_az + np.pi) / (2 * np.pi) * _SECTORS).astype(np.int64), _SECTORS - 1)
+    sector = np.minimum(((ray_az + np.pi) / (2 * np.pi) * sectors).astype(np.int64), sectors - 1)
     order = np.argsort(sector, kind="stable")
-    bounds = np.searchsorted(sector[order], np.arange(_SECTORS + 1))
-    half_sector = np.pi / _SECTORS
+    bounds = np.searchsorted(sector[order], np.arange(sectors + 1))
+    half_sector = np.pi / sectors
     spans = []
     for _, idx, centres, radii in kinds:
         rel = centres - origin
         dist = np.linalg.norm(rel[:, :2], axis=1)
         half = np.where(dist > radii, np.arcsin(np.clip(radii / np.maximum(dist, 1e-9), 0, 1)), np.pi)
         spans.append((np.arctan2(rel[:, 1], rel[:, 0]), half))
-    for k in range(_SECTORS):
+    for k in range(sectors):
         rays = order[bounds[k]:bounds[k + 1]]
         if not len(rays):
             continue
