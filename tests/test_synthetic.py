@@ -50,7 +50,7 @@ def test_deterministic_per_seed_and_worker_count(tmp_path):
 @pytest.fixture(scope="module")
 def street_scan():
     """One scan and camera frame of a random street at moderate resolution."""
-    scene = generate_street(np.random.default_rng(3), length=150.0)
+    scene = generate_street(np.random.default_rng(5), length=150.0)
     config = ScannerConfig(beams=32, columns=512)
     points, labels = scan(scene, (10.0, -2.0), config, np.random.default_rng(4))
     calib = kitti_like_calibration((96, 320))

@@ -189,16 +189,19 @@ def generate_street(rng: np.random.Generator, length: float = 200.0) -> Scene:
         # Alternate road shoulder and parking segments; kerb slabs alternate sidewalk / other-ground.
         while x < x_end:
             seg = rng.uniform(12.0, 30.0)
-            if rng.random() < 0.55:
+            is_parking = rng.random() < 0.55
+            if is_parking:
                 parking.append((x, x + seg, side))
-                # Parked vehicles in the parking lane, along the street.
-                px = x + rng.uniform(1.0, 4.0)
-                while px < x + seg - 3.0:
-                    if rng.random() < 0.75:
-                        name = "other-vehicle" if rng.random() < 0.4 else "car"
-                        palette = OTHER_VEHICLE_PALETTE if name == "other-vehicle" else CAR_PALETTE
-                        _vehicle(b, name, px + 2.2, side * 5.25, rng.uniform(-0.05, 0.05), palette)
-                    px += rng.uniform(5.5, 8.0)
+            # Vehicles stand along the kerb in parking bays and on the road shoulder alike, so
+            # their presence does not give the painted parking bays away to the lidar.
+            occupancy = 0.6 if is_parking else 0.45
+            px = x + rng.uniform(1.0, 4.0)
+            while px < x + seg - 3.0:
+                if rng.random() < occupancy:
+                    name = "other-vehicle" if rng.random() < 0.4 else "car"
+                    palette = OTHER_VEHICLE_PALETTE if name == "other-vehicle" else CAR_PALETTE
+                    _vehicle(b, name, px + 2.2, side * 5.25, rng.uniform(-0.05, 0.05), palette)
+                px += rng.uniform(5.5, 8.0)
             x += seg
         x = x_start
         while x < x_end:
