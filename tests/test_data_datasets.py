@@ -80,7 +80,9 @@ def test_normalisation_sources(tiny_root, tmp_path):
     config = tiny_data_config(tiny_root, range_image={"height": TINY_BEAMS, "width": TINY_COLUMNS,
                                                       "means": [1, 2, 3, 4, 5], "stds": [1, 1, 1, 1, 1]})
     assert normalisation(config) == ((1, 2, 3, 4, 5), (1, 1, 1, 1, 1))
-    assert normalisation(tiny_data_config(tmp_path))[0] == SEMANTIC_KITTI_MEANS
+    with pytest.warns(UserWarning, match="stats.json is missing"):
+        assert normalisation(tiny_data_config(tmp_path))[0] == SEMANTIC_KITTI_MEANS
+    assert normalisation(tiny_data_config(tmp_path, dataset="semantic_kitti"))[0] == SEMANTIC_KITTI_MEANS
 
 
 @pytest.fixture()

@@ -71,3 +71,10 @@ def test_list_frames(tiny_root, tmp_path):
     assert frames[1] == frame_paths(tiny_root, "00", 1)
     with pytest.raises(DataError, match="sequences/05/velodyne"):
         list_frames(tmp_path, "05")
+
+
+def test_unpacked_archive_layout(tiny_root, tmp_path):
+    import shutil
+
+    shutil.copytree(tiny_root / "sequences", tmp_path / "dataset" / "sequences")
+    assert len(list_frames(tmp_path, "08")) == 3

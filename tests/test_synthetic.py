@@ -114,3 +114,14 @@ def test_cli_synth_overlap_render(tmp_path, capsys):
                 "--out", str(picture), "--overlap", "0,50,10,28") == 0
     image = cv2.imread(str(picture))
     assert image is not None and image.shape[1] >= 160
+
+
+def test_rerun_with_fewer_scans_refuses_to_mix(tmp_path):
+    from pyfu_registry.errors import DataError
+
+    write_tiny(tmp_path, scans=3, sequences=("00",))
+    with pytest.raises(DataError, match="beyond --scans 2"):
+        write_dataset(tmp_path, tiny_synth_config(scans=2, sequences=("00",)))
+    write_dataset(tmp_path, tiny_synth_config(scans=2, sequences=("00",)), overwrite=True)
+    assert [f.frame for f in list_frames(tmp_path, "00")] == ["000000", "000001"]
+    assert not (tmp_path / "sequences" / "00" / "image_2_labels" / "000002.png").exists()

@@ -58,6 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="camera image size (default: 376x1241)")
     synth.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                        help="worker processes (default: up to 2)")
+    synth.add_argument("--overwrite", action="store_true",
+                       help="delete frames of an earlier, longer run in the same sequences")
     synth.set_defaults(func=run_synth)
 
     overlap = sub.add_parser("overlap", help="overlap crop of the range view from calibration and scans",
@@ -111,7 +113,8 @@ def run_synth(args: argparse.Namespace) -> int:
                          scanner=ScannerConfig(beams=args.beams, columns=args.columns), image_hw=args.image_size)
     total = len(config.sequences) * config.scans
     with tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
-        stats = write_dataset(args.out, config, workers=max(1, args.workers), progress=bar.update)
+        stats = write_dataset(args.out, config, workers=max(1, args.workers), overwrite=args.overwrite,
+                              progress=bar.update)
     rate = total / max(bar.format_dict["elapsed"], 1e-9)
     print(f"wrote {total} scans ({', '.join(config.sequences)}) to {args.out} at {rate:.1f} scans/s")
     print(f"range-image normalisation (stats.json): means {stats['means']} stds {stats['stds']}")

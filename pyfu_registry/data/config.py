@@ -50,10 +50,14 @@ class CameraImageConfig(Section):
 
 
 class OverlapConfig(Section):
-    """Overlap field of view as a window of the range image (range-view pixels)."""
+    """Overlap field of view as a window of the range image (range-view pixels).
+
+    The default is SemanticKITTI's 45 x 485 window around the forward direction (column
+    ``W / 2`` of a 2048-wide range view); ``pyfu data overlap`` derives it for a data set.
+    """
 
     top: int = Field(0, ge=0)
-    left: int = Field(0, ge=0)
+    left: int = Field(781, ge=0)
     height: int = Field(45, ge=1)
     width: int = Field(485, ge=1)
 

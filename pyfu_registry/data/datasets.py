@@ -61,6 +61,9 @@ def normalisation(config: DataConfig) -> tuple[tuple[float, ...], tuple[float, .
     stats = read_stats(config.root)
     if stats is not None:
         return tuple(stats["means"]), tuple(stats["stds"])
+    if config.dataset == "synthetic":
+        warnings.warn(f"{Path(config.root) / 'stats.json'} is missing (an interrupted `pyfu data synth`?); "
+                      "normalising with the SemanticKITTI constants", stacklevel=2)
     return SEMANTIC_KITTI_MEANS, SEMANTIC_KITTI_STDS
 
 

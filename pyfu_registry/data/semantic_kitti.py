@@ -38,8 +38,12 @@ class FramePaths:
 
 
 def sequence_dir(root: str | Path, sequence: str) -> Path:
-    """``ROOT/sequences/XX``."""
-    return Path(root) / "sequences" / str(sequence)
+    """``ROOT/sequences/XX`` (or ``ROOT/dataset/sequences/XX``, the layout of the unpacked
+    SemanticKITTI archives, when only that one exists)."""
+    root = Path(root)
+    if not (root / "sequences").is_dir() and (root / "dataset" / "sequences").is_dir():
+        root = root / "dataset"
+    return root / "sequences" / str(sequence)
 
 
 def frame_paths(root: str | Path, sequence: str, frame: str | int) -> FramePaths:

@@ -93,13 +93,38 @@ def _write_sequence_files(config: SynthConfig, sequence: str, root: Path) -> Non
     write_text_atomic(seq / "times.txt", "".join(f"{f * 0.1:.6e}\n" for f in range(config.scans)))
 
 
-def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1,
+_FRAME_FOLDERS = {"velodyne": ".bin", "labels": ".label", "image_2": ".png", "image_2_labels": ".png"}
+
+
+def _stale_frames(root: Path, config: SynthConfig) -> list[Path]:
+    """Frame files of an earlier, longer run that this run would not overwrite."""
+    stale = []
+    for sequence in config.sequences:
+        seq = sequence_dir(root, sequence)
+        for folder, suffix in _FRAME_FOLDERS.items():
+            for path in (seq / folder).glob(f"*{suffix}"):
+                if path.stem.isdigit() and int(path.stem) >= config.scans:
+                    stale.append(path)
+    return sorted(stale)
+
+
+def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, overwrite: bool = False,
                   progress: Callable[[int], None] | None = None) -> dict:
     """Generate and write the data set; returns the content of ``stats.json``.
 
-    ``progress`` is called with the number of frames just finished (for a progress bar).
+    ``stats.json`` is removed first and written last, so its presence marks a finished data set.
+    Frames of an earlier, longer run in the same sequences are an error (they would mix with
+    the new ones), or are deleted with ``overwrite``. ``progress`` is called with the number of
+    frames just finished (for a progress bar).
     """
     root = Path(out)
+    stale = _stale_frames(root, config)
+    if stale and not overwrite:
+        raise DataError(f"{stale[0].parent}: holds {len(stale)} frame file(s) beyond --scans {config.scans} "
+                        "from an earlier run; use an empty output folder or --overwrite")
+    for path in stale:
+        path.unlink()
+    (root / STATS_FILE).unlink(missing_ok=True)
     jobs = []
     for sequence in config.sequences:
         _write_sequence_files(config, sequence, root)
