@@ -22,6 +22,9 @@ COMMAND_MODULES = (
     "check_cmd",
     "eval_labels_cmd",
     "data_cmd",
+    "train_cmd",
+    "eval_cmd",
+    "predict_cmd",
 )
 
 EXIT_BAD_INPUT = 2

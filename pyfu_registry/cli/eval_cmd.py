@@ -1,0 +1,39 @@
+"""``pyfu eval RECIPE --checkpoint CKPT``: mIoU on the overlap FoV, fused and lidar-only."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import PyfuError
+from ._common import add_recipe_arguments, print_json, recipe_from_args
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "eval", help="mIoU / per-class IoU of a checkpoint on the overlap field of view",
+        description="Range-view pixels inside the overlap crop, and points in the camera FoV after kNN "
+        "post-processing; the fused prediction and the lidar backbone's fallback in the same run.")
+    add_recipe_arguments(parser)
+    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
+    parser.add_argument("--split", default="valid", choices=["train", "valid"])
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--max-batches", type=int, metavar="N", help="evaluate the first N batches only")
+    parser.add_argument("--no-knn", action="store_true", help="per-point labels from the pixel only (no kNN)")
+    parser.add_argument("--no-camera", action="store_true", help="evaluate as if the camera were missing")
+    parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.set_defaults(func=_eval)
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from ..evaluate import evaluate, format_report
+
+    if args.batch_size < 1 or (args.max_batches is not None and args.max_batches < 1):
+        raise PyfuError("--batch-size and --max-batches must be positive")
+    recipe = recipe_from_args(args)
+    report = evaluate(recipe, args.checkpoint, split=args.split, batch_size=args.batch_size, knn=not args.no_knn,
+                      max_batches=args.max_batches, use_camera=not args.no_camera)
+    if args.json:
+        print_json(report)
+    else:
+        print(format_report(report))
+    return 0

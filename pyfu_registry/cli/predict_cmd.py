@@ -1,0 +1,41 @@
+"""``pyfu predict RECIPE --checkpoint CKPT --out DIR``: SemanticKITTI-layout label files (+ pictures)."""
+
+from __future__ import annotations
+
+import argparse
+
+from ..errors import PyfuError
+from ._common import add_recipe_arguments, print_json, recipe_from_args
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "predict", help="write per-point predictions (DIR/sequences/XX/predictions/NNNNNN.label)",
+        description="Points in the overlap take the fused kNN-refined label, all others the lidar "
+        "backbone's kNN-refined label (also with --no-camera); labels are original ids (learning_map_inv).")
+    add_recipe_arguments(parser)
+    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--split", default="valid", choices=["train", "valid"])
+    parser.add_argument("--pictures", action="store_true", help="also write PNG pictures (range view, camera)")
+    parser.add_argument("--max-pictures", type=int, default=8, metavar="N")
+    parser.add_argument("--no-camera", action="store_true", help="predict with the lidar fallback only")
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.set_defaults(func=_predict)
+
+
+def _predict(args: argparse.Namespace) -> int:
+    from ..predict import predict
+
+    if args.batch_size < 1 or args.max_pictures < 0:
+        raise PyfuError("--batch-size must be positive and --max-pictures not negative")
+    recipe = recipe_from_args(args)
+    summary = predict(recipe, args.checkpoint, args.out, split=args.split, pictures=args.pictures,
+                      use_camera=not args.no_camera, max_pictures=args.max_pictures, batch_size=args.batch_size)
+    if args.json:
+        print_json(summary)
+    else:
+        print(f"wrote {summary['files']} prediction files ({summary['points']} points: {summary['fused']} fused, "
+              f"{summary['lidar_fallback']} lidar fallback) under {args.out}")
+    return 0

@@ -1,0 +1,47 @@
+"""``pyfu train RECIPE``: run the recipe's training stages (also under ``torchrun``)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+from ..errors import PyfuError
+from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "train", help="train the recipe's stages (lidar, camera, fusion)",
+        description="Run the recipe's train.stages in order, each starting from the previous stage's "
+        "checkpoint. Distributed: torchrun --nproc_per_node=N -m pyfu_registry.cli train RECIPE.")
+    add_recipe_arguments(parser)
+    parser.add_argument("--stages", metavar="A,B", help="run only these stages (comma-separated, recipe order)")
+    parser.add_argument("--resume", action="store_true", help="continue unfinished stages from their checkpoints")
+    parser.add_argument("--out", metavar="DIR", help="output folder (overrides train.out_dir)")
+    parser.add_argument("--stop-after", type=int, metavar="N",
+                        help="stop after N iterations of this run, with a checkpoint (continue with --resume)")
+    parser.add_argument("--json", action="store_true", help="print the stage results as JSON")
+    parser.set_defaults(func=_train)
+
+
+def _train(args: argparse.Namespace) -> int:
+    from ..train.engine import parse_stage_list, train
+
+    if args.stop_after is not None and args.stop_after < 1:
+        raise PyfuError("--stop-after must be a positive number of iterations")
+    recipe = recipe_from_args(args)
+    results = train(recipe, stages=parse_stage_list(args.stages), resume=args.resume, out_dir=args.out,
+                    stop_after=args.stop_after)
+    if int(os.environ.get("RANK", "0")) != 0:
+        return 0
+    rows = [{"stage": r.name, "complete": r.complete, "skipped": r.skipped, "iterations": r.iterations,
+             "max_iterations": r.max_iterations, "valid_miou": r.valid.get("miou"),
+             "samples_per_s": round(r.samples_per_s, 2), "checkpoint": str(r.checkpoint)} for r in results]
+    if args.json:
+        print_json(rows)
+    else:
+        print(format_table(["stage", "iterations", "valid mIoU", "samples/s", "checkpoint"], [
+            [r["stage"], f"{r['iterations']}/{r['max_iterations']}" + ("" if r["complete"] else " (stopped)"),
+             "-" if r["valid_miou"] is None else f"{100 * r['valid_miou']:.1f}", r["samples_per_s"], r["checkpoint"]]
+            for r in rows]))
+    return 0
