@@ -1,0 +1,194 @@
+"""Benchmark the paper's PyFu model at full size on the CPU: parameters, FLOPs and latency per
+component (lidar backbone, camera backbone, PFB, PFH) and in total, fp32 and bf16 autocast, and
+achieved FLOP/s as a fraction of a plain matmul's measured in the same run.
+
+FLOPs are counted by ``torch.utils.flop_counter.FlopCounterMode`` on the meta device (no
+weights, no compute): 2 x multiply-adds of convolutions and matrix products; element-wise ops,
+pooling, interpolation and ``grid_sample`` are not counted. Latency: batch 1,
+``torch.inference_mode``, median of ``--runs`` after ``--warmup`` runs. PFH = pyramid head +
+late fusion + classifier (+ upsampling to the crop); PFB includes pooling the projection mapping.
+
+    .venv/bin/python benchmarks/bench_paper_models.py [--recipe R] [--runs 3] [--warmup 1] [--no-bf16]
+        [--channels-last] [--threads N]
+
+Latencies on a shared machine move with its load: the load average is printed at start and end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
+
+from pyfu_registry import build_model, load_recipe
+from pyfu_registry.geometry.resample import pool_mapping
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_RECIPE = ROOT / "recipes" / "paper" / "semantic_kitti_pfb_pfh_brb_bb.yaml"
+
+
+def params(module: nn.Module | None) -> int:
+    return 0 if module is None else sum(p.numel() for p in module.parameters())
+
+
+def fusion_parts(model: nn.Module) -> dict[str, Callable]:
+    """Callables per component; each takes the previous components' outputs (see ``run_components``)."""
+    fn = model.fusion_network
+
+    def lidar(inputs: dict) -> object:
+        return model.lidar_backbone(inputs["range"])
+
+    def camera(inputs: dict) -> object:
+        return model.camera_backbone(inputs["camera"])
+
+    def pfb(inputs: dict) -> object:
+        mappings = {g: pool_mapping(inputs["mapping"], g) for g in fn.grids}
+        return fn.pfb(inputs["lidar"].pyramid, inputs["camera_out"].pyramid, mappings), mappings
+
+    def pfh(inputs: dict) -> torch.Tensor:
+        levels, mappings = inputs["pfb"]
+        features = fn.head(levels)
+        for module, secondary in zip(fn.late_fusion, (inputs["camera_out"].final, inputs["lidar"].final)):
+            features = module(features, secondary, mappings[module.grid_stride])
+        return torch.nn.functional.interpolate(fn.classifier(features), size=fn.crop.size, mode="bilinear",
+                                               align_corners=False)
+
+    def total(inputs: dict) -> object:
+        return model(inputs["range"], inputs["camera"], inputs["mapping"])
+
+    return {"lidar backbone": lidar, "camera backbone": camera, "PFB": pfb, "PFH": pfh, "total": total}
+
+
+def make_inputs(recipe, device: str | torch.device = "cpu") -> dict:
+    """Random range image and camera image of the recipe's sizes; a mapping with every crop pixel valid."""
+    data = recipe.data
+    crop = data.overlap.crop()
+    generator = torch.Generator().manual_seed(0)
+    rng = torch.randn(1, 5, data.range_image.height, data.range_image.width, generator=generator)
+    cam = torch.randn(1, 3, data.camera_image.height, data.camera_image.width, generator=generator)
+    uv = torch.rand(1, 2, crop.height, crop.width, generator=generator) * 2 - 1
+    mapping = torch.cat([uv, torch.ones(1, 1, crop.height, crop.width)], dim=1)
+    return {k: v.to(device) for k, v in {"range": rng, "camera": cam, "mapping": mapping}.items()}
+
+
+def chain(parts: dict[str, Callable], inputs: dict) -> dict:
+    """Run the components once in order, collecting what later components read."""
+    state = dict(inputs)
+    state["lidar"] = parts["lidar backbone"](state)
+    state["camera_out"] = parts["camera backbone"](state)
+    state["pfb"] = parts["PFB"](state)
+    return state
+
+
+def count_flops(recipe) -> dict[str, int]:
+    """FLOPs per component, counted on a meta-device copy of the model."""
+    with torch.device("meta"):
+        model = build_model(recipe).eval()
+        inputs = make_inputs(recipe, "meta")
+        parts = fusion_parts(model)
+        state = chain(parts, inputs)
+        flops = {}
+        for name, fn in parts.items():
+            with FlopCounterMode(display=False) as counter:
+                fn(state)
+            flops[name] = counter.get_total_flops()
+    return flops
+
+
+def median_seconds(fn: Callable[[], object], warmup: int, runs: int, autocast: bool) -> float:
+    ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
+    with torch.inference_mode(), ctx:
+        for _ in range(warmup):
+            fn()
+        times = []
+        for _ in range(runs):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def matmul_flops_per_second(dtype: torch.dtype, n: int, warmup: int = 2, runs: int = 5) -> float:
+    """FLOP/s of an ``n x n`` by ``n x n`` matmul in ``dtype`` (the machine's practical peak)."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    seconds = median_seconds(lambda: torch.mm(a, b), warmup, runs, autocast=False)
+    return 2 * n ** 3 / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--recipe", default=str(DEFAULT_RECIPE))
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--matmul-size", type=int, default=2048)
+    parser.add_argument("--no-bf16", action="store_true", help="fp32 only")
+    parser.add_argument("--channels-last", action="store_true", help="model and images in channels_last memory format")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    recipe = load_recipe(args.recipe)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"recipe {recipe.name}: range {recipe.data.range_image.height}x{recipe.data.range_image.width}, "
+          f"camera {recipe.data.camera_image.height}x{recipe.data.camera_image.width}, "
+          f"crop {recipe.data.overlap.height}x{recipe.data.overlap.width}")
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
+          f"{'channels_last' if args.channels_last else 'NCHW'}, load average {load:.2f} at start")
+
+    t0 = time.perf_counter()
+    flops = count_flops(recipe)
+    torch.manual_seed(0)
+    model = build_model(recipe).eval()
+    fn = model.fusion_network
+    counts = {"lidar backbone": params(model.lidar_backbone), "camera backbone": params(model.camera_backbone),
+              "PFB": params(fn.pfb), "PFH": params(fn.head) + params(fn.late_fusion) + params(fn.classifier)}
+    counts["total"] = params(model)
+    inputs = make_inputs(recipe)
+    if args.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+        inputs = {k: v.contiguous(memory_format=torch.channels_last) for k, v in inputs.items()}
+    parts = fusion_parts(model)
+
+    dtypes = [("fp32", False)] + ([] if args.no_bf16 else [("bf16", True)])
+    peaks = {"fp32": matmul_flops_per_second(torch.float32, args.matmul_size)}
+    if not args.no_bf16:
+        peaks["bf16"] = matmul_flops_per_second(torch.bfloat16, args.matmul_size)
+    latency: dict[str, dict[str, float]] = {}
+    for label, autocast in dtypes:
+        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
+        with torch.inference_mode(), ctx:
+            state = chain(parts, inputs)
+        latency[label] = {name: median_seconds(lambda f=f: f(state), args.warmup, args.runs, autocast)
+                          for name, f in parts.items()}
+
+    header = f"{'component':<16} {'params (M)':>10} {'GFLOP':>8}"
+    for label in latency:
+        header += f" {label + ' ms':>10} {label + ' GFLOP/s':>13} {'% ' + label + ' mm':>10}"
+    print()
+    print(header)
+    print("-" * len(header))
+    for name in parts:
+        row = f"{name:<16} {counts[name] / 1e6:>10.2f} {flops[name] / 1e9:>8.1f}"
+        for label, lat in latency.items():
+            rate = flops[name] / lat[name]
+            row += f" {lat[name] * 1e3:>10.1f} {rate / 1e9:>13.1f} {100 * rate / peaks[label]:>9.1f}%"
+        print(row)
+    print()
+    for label, peak in peaks.items():
+        print(f"plain {label} matmul {args.matmul_size}^3: {peak / 1e9:.1f} GFLOP/s")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"FLOPs: 2 x multiply-adds of conv/matmul (FlopCounterMode, meta device); latency: batch 1, median of "
+          f"{args.runs} after {args.warmup} warm-up; load average {load:.2f} at end; {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
