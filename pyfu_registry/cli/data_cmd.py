@@ -183,7 +183,7 @@ def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np
 
 
 def run_render(args: argparse.Namespace) -> int:
-    from ..data._io import read_image, write_image_atomic
+    from ..data._io import read_image, read_rgb, write_image_atomic
     from ..data.label_config import load_label_config
     from ..data.semantic_kitti import frame_paths, read_label, read_scan
     from ..geometry.calibration import load_kitti_calib
@@ -201,7 +201,7 @@ def run_render(args: argparse.Namespace) -> int:
     width = max(view["width"], 640)
     panels = []
     if paths.image.is_file():
-        image = read_image(paths.image)[:, :, ::-1].copy()
+        image = read_rgb(paths.image)
         calib = load_kitti_calib(paths.calib)
         uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
         overlay = image.copy()

@@ -60,3 +60,8 @@ def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
     if image is None:
         raise DataError(f"{path}: image file cannot be decoded")
     return image
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read a colour image as RGB uint8 ``H × W × 3`` (contiguous)."""
+    return cv2.cvtColor(read_image(path, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)

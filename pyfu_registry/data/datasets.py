@@ -35,7 +35,7 @@ from ..geometry.spherical import (
 )
 from ..specs import Crop
 from . import kitti_semantic, pandaset
-from ._io import read_image
+from ._io import read_image, read_rgb
 from .config import DataConfig
 from .label_config import DATASET_LABEL_CONFIG, LabelConfig, load_label_config
 from .semantic_kitti import POINT_BYTES, FramePaths, list_frames, read_label, read_scan
@@ -116,7 +116,7 @@ class _KittiLayoutSource:
             labels = np.zeros(len(points), dtype=np.int64)
         image = uv = in_view = None
         if self.camera:
-            image = read_image(frame.image)[:, :, ::-1]
+            image = read_rgb(frame.image)
             calib = self.calib(frame)
             uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
         elif frame.calib.is_file() and frame.image.is_file():
@@ -319,7 +319,7 @@ class CameraDataset(Dataset):
         if self.kind == "kitti_semantic":
             image, labels = kitti_semantic.read_pair(image_path, label_path)
         else:
-            image = read_image(image_path)[:, :, ::-1]
+            image = read_rgb(image_path)
             raw = read_image(label_path, cv2.IMREAD_UNCHANGED)
             if raw.shape != image.shape[:2]:
                 raise DataError(f"{label_path}: label size {raw.shape} differs from image size {image.shape[:2]}")

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
-from ._io import read_image
+from ._io import read_image, read_rgb
 from .label_config import load_label_config
 
 TRAIN_IMAGES = range(0, 150)
@@ -39,7 +39,7 @@ def list_pairs(root: str | Path, split: str) -> list[tuple[Path, Path]]:
 
 def read_pair(image_path: str | Path, label_path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """RGB image (H x W x 3 uint8) and training ids (H x W int64, 0 = ignore)."""
-    image = read_image(image_path)[:, :, ::-1].copy()
+    image = read_rgb(image_path)
     raw = read_image(label_path, cv2.IMREAD_UNCHANGED)
     if raw.ndim != 2:
         raise DataError(f"{label_path}: expected a single-channel label image, got shape {raw.shape}")

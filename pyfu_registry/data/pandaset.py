@@ -23,7 +23,7 @@ import pandas as pd
 
 from ..errors import DataError
 from ..geometry.pandaset_geometry import sensor_to_camera_pixels, world_to_sensor
-from ._io import read_image
+from ._io import read_rgb
 
 PANDAR64 = 0
 PANDAR_GT = 1
@@ -123,7 +123,7 @@ def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "fr
         raw = semseg["class"].to_numpy().astype(np.int64)[keep]
     image = uv = in_view = None
     if camera is not None:
-        image = read_image(files["image"])[:, :, ::-1].copy()
+        image = read_rgb(files["image"])
         intrinsics = _read_json(files["intrinsics"])
         camera_pose = _pose(files["camera_poses"], frame)
         uv, in_view = sensor_to_camera_pixels(points[:, :3], lidar_pose, camera_pose, intrinsics, image.shape[:2])
