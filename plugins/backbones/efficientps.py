@@ -41,14 +41,14 @@ FPN_STAGES = (2, 3, 5, 8)
 class EfficientPSParams(PluginParams):
     """Encoder multipliers (B5 by default; smaller for CPU tests), pyramid taps and decoder widths."""
 
-    width_mult: float = Field(1.6, gt=0)
-    depth_mult: float = Field(2.2, gt=0)
-    taps: tuple[int, int, int] = (3, 4, 6)
-    fpn_channels: int = Field(256, ge=1)
-    head_channels: int = Field(128, ge=1)
-    norm: EncoderNorm = "batch"
-    stochastic_depth: float = Field(0.2, ge=0, lt=1)
-    extra_downsample: bool = False
+    width_mult: float = Field(1.6, gt=0, description="EfficientNet width multiplier (B5: 1.6)")
+    depth_mult: float = Field(2.2, gt=0, description="EfficientNet depth multiplier (B5: 2.2)")
+    taps: tuple[int, int, int] = Field((3, 4, 6), description="stages handed to the PFB (torchvision features[i])")
+    fpn_channels: int = Field(256, ge=1, description="two-way FPN channels")
+    head_channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch (final = 4x)")
+    norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
+    stochastic_depth: float = Field(0.2, ge=0, lt=1, description="MBConv stochastic depth (torchvision default)")
+    extra_downsample: bool = Field(False, description="halve the image first (paper Table III); strides double")
 
     @field_validator("taps")
     @classmethod

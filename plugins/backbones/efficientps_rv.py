@@ -42,14 +42,14 @@ from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientn
 class EfficientPSRangeViewParams(PluginParams):
     """Encoder multipliers (B1 by default; smaller for CPU tests), taps and decoder widths."""
 
-    width_mult: float = Field(1.0, gt=0)
-    depth_mult: float = Field(1.1, gt=0)
-    taps: tuple[int, int, int] = (3, 4, 6)
-    horizontal_only: int = Field(2, ge=0, le=5)
-    fpn_channels: int = Field(128, ge=1)
-    head_channels: int = Field(128, ge=1)
-    norm: EncoderNorm = "batch"
-    stochastic_depth: float = Field(0.2, ge=0, lt=1)
+    width_mult: float = Field(1.0, gt=0, description="EfficientNet width multiplier (B1: 1.0)")
+    depth_mult: float = Field(1.1, gt=0, description="EfficientNet depth multiplier (B1: 1.1)")
+    taps: tuple[int, int, int] = Field((3, 4, 6), description="tapped stages (features[i]); encoder ends at the last")
+    horizontal_only: int = Field(2, ge=0, le=5, description="first downsampling layers with stride (1, 2)")
+    fpn_channels: int = Field(128, ge=1, description="two-way FPN channels")
+    head_channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch (final = 3x)")
+    norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
+    stochastic_depth: float = Field(0.2, ge=0, lt=1, description="MBConv stochastic depth (torchvision default)")
 
     @field_validator("taps")
     @classmethod
@@ -83,7 +83,7 @@ class EfficientPSRangeViewNet(nn.Module):
 
 class EfficientPSRangeView(LidarBackbone[EfficientPSRangeViewParams]):
     name = "efficientps_rv"
-    summary = "Range-view EfficientPS: EfficientNet-B1 (horizontal-only first downsamplings), 3-level FPN, semantic head"
+    summary = "Range-view EfficientPS: EfficientNet-B1 (first downsamplings horizontal only), 3-level FPN, semantic head"
     Params = EfficientPSRangeViewParams
     #: A small variant of the same network for the conformance kit (CPU, seconds).
     conformance_params = {"width_mult": 0.25, "depth_mult": 0.25, "fpn_channels": 16, "head_channels": 8}

@@ -41,12 +41,12 @@ DILATED = (False, True, True)
 class PSPNetParams(PluginParams):
     """ResNet depth, PPM bins and width, classifier dropout, optional 2x input downsampling."""
 
-    depth: ResNetDepth = 101
-    bins: tuple[int, ...] = (1, 2, 3, 6)
-    ppm_channels: int = Field(512, ge=1)
-    dropout: float = Field(0.1, ge=0, lt=1)
-    extra_downsample: bool = False
-    norm: EncoderNorm = "batch"
+    depth: ResNetDepth = Field(101, description="ResNet depth (18/34/50/101/152)")
+    bins: tuple[int, ...] = Field((1, 2, 3, 6), description="pyramid pooling bin sizes")
+    ppm_channels: int = Field(512, ge=1, description="channels of the PPM output (final)")
+    dropout: float = Field(0.1, ge=0, lt=1, description="dropout before the classifier")
+    extra_downsample: bool = Field(False, description="halve the image first (paper Table III); strides double")
+    norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
 
     @field_validator("bins")
     @classmethod
@@ -84,7 +84,8 @@ class PSPNetModule(nn.Module):
     def __init__(self, params: PSPNetParams, input_spec: BackboneInput) -> None:
         super().__init__()
         self.extra_downsample = params.extra_downsample
-        self.encoder = resnet_encoder(params.depth, TAPS, dilated=DILATED, in_channels=input_spec.channels, norm=params.norm)
+        self.encoder = resnet_encoder(
+            params.depth, TAPS, dilated=DILATED, in_channels=input_spec.channels, norm=params.norm)
         channels = resnet_stages(params.depth, DILATED)[TAPS[-1]].channels
         self.ppm = PyramidPooling(channels, params.bins, params.ppm_channels, params.norm)
         self.dropout = nn.Dropout2d(params.dropout)
