@@ -83,7 +83,7 @@ class EfficientPSRangeViewNet(nn.Module):
 
 class EfficientPSRangeView(LidarBackbone[EfficientPSRangeViewParams]):
     name = "efficientps_rv"
-    summary = "Range-view EfficientPS: EfficientNet-B1 (first downsamplings horizontal only), 3-level FPN, semantic head"
+    summary = "Range-view EfficientPS: EfficientNet-B1 (first downsamplings horizontal), 3-level FPN, semantic head"
     Params = EfficientPSRangeViewParams
     #: A small variant of the same network for the conformance kit (CPU, seconds).
     conformance_params = {"width_mult": 0.25, "depth_mult": 0.25, "fpn_channels": 16, "head_channels": 8}
