@@ -23,7 +23,9 @@ Sources:
   ``min`` channels are copied, every extra channel is set to the mean over the file's channels
   (the 5-channel range-image stem: RGB weights on range, x, y and the mean on z, remission),
   noted in the report.
-* ``auto``: whichever of the two matches more keys.
+* ``auto``: whichever of the two matches more keys; when neither matches any and no ``prefix``
+  is given, the file's top-level key prefixes are tried (``lidar_backbone.`` of a stage
+  checkpoint given as a backbone's checkpoint) and the best is noted in the report.
 
 Shape mismatches are reported, never loaded and never crash; ``strict=True`` raises
 :class:`PluginError` (before touching the module) when anything is missing, unexpected or
@@ -196,6 +198,21 @@ def _plan(module: nn.Module, state: dict[str, torch.Tensor], source: str) -> tup
     return loadable, report
 
 
+def _plan_under_prefix(
+    module: nn.Module, state: dict[str, torch.Tensor], loadable: dict[str, torch.Tensor], report: LoadReport,
+) -> tuple[dict[str, torch.Tensor], LoadReport]:
+    """``auto`` on a file where nothing fits: try each top-level prefix of its keys (a whole-model
+    or stage checkpoint given for one backbone, e.g. ``lidar_backbone.``) and keep the best."""
+    for top in sorted({k.split(".", 1)[0] for k in state if "." in k}):
+        head = f"{top}."
+        candidate, candidate_report = _plan(module, {k[len(head):]: v for k, v in state.items() if k.startswith(head)},
+                                            "pyfu")
+        if len(candidate) > len(loadable):
+            loadable, report = candidate, candidate_report
+            report.notes.append(f"keys taken from under the prefix {head!r} of the file (pass prefix= to choose)")
+    return loadable, report
+
+
 def load_weights(
     module: nn.Module, path: str | Path, *, prefix: str | None = None, strict: bool = False, source: Source = "auto",
 ) -> LoadReport:
@@ -205,10 +222,12 @@ def load_weights(
     state = read_state_dict(path, prefix)
     if source == "auto":
         loadable, report = _plan(module, state, "pyfu")
-        if _torchvision_encoders(module) and len(_torchvision_encoders(module)) == 1:
+        if len(_torchvision_encoders(module)) == 1:
             tv_loadable, tv_report = _plan(module, state, "torchvision")
             if len(tv_loadable) > len(loadable):
                 loadable, report = tv_loadable, tv_report
+        if prefix is None and not loadable:
+            loadable, report = _plan_under_prefix(module, state, loadable, report)
     else:
         loadable, report = _plan(module, state, source)
     if strict and not report.complete:

@@ -58,6 +58,9 @@ def test_pyfu_checkpoint_with_prefix_and_ddp_wrapper(tmp_path: Path) -> None:
     assert report.complete and _same(source, target)
     with pytest.raises(DataError, match="no key starting with"):
         load_weights(target, tmp_path / "ckpt.pt", prefix="camera_backbone.")
+    other = _lidar(2)
+    report = load_weights(other, tmp_path / "ckpt.pt")  # auto finds the backbone's prefix
+    assert report.complete and _same(source, other) and "'lidar_backbone.'" in report.notes[0]
 
 
 def test_torchvision_efficientnet_into_range_view_encoder(tmp_path: Path) -> None:
