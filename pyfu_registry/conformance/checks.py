@@ -92,6 +92,10 @@ class Check:
     def __call__(self, subject: Subject) -> CheckResult:
         """Run on ``subject``; never raises for a plugin's fault (that is a failed result)."""
         start = time.perf_counter()
+        threads = torch.get_num_threads()
+        # The tensors are tiny: one thread is as fast alone and far faster on a busy machine,
+        # where several processes' thread pools otherwise fight over the cores.
+        torch.set_num_threads(1)
         try:
             message, passed, detail = self.run(subject), True, ""
         except PromiseBroken as broken:
@@ -99,6 +103,8 @@ class Check:
         except Exception as error:  # noqa: BLE001 - whatever the plugin raises fails this check
             message = f"{self.promise}: raised {type(error).__name__}: {error}"
             passed, detail = False, traceback.format_exc()
+        finally:
+            torch.set_num_threads(threads)
         return CheckResult(self.name, passed, message, time.perf_counter() - start, detail)
 
 

@@ -90,10 +90,13 @@ def declared_outputs(output_spec: BackboneSpec | FeatureSpec | HeadSpec) -> dict
 def named_outputs(kind: str, result: Any) -> dict[str, Any]:
     """The forward result split into the names of :func:`declared_outputs` (values unchecked)."""
     if kind in ("lidar_backbone", "camera_backbone"):
-        if not all(hasattr(result, a) for a in BackboneFeatures._fields):
+        # Any (pyramid, final, logits) triple is read, so that a plain tuple fails only the
+        # check about the result type, not every check about the values.
+        if not (isinstance(result, (tuple, list)) and len(result) == len(BackboneFeatures._fields)
+                and isinstance(result[0], (tuple, list))):
             raise TypeError(f"forward returned {type(result).__name__}, not BackboneFeatures(pyramid, final, logits)")
-        named = {f"pyramid[{i}]": t for i, t in enumerate(result.pyramid)}
-        return {**named, "final": result.final, "logits": result.logits}
+        pyramid, final, logits = result
+        return {**{f"pyramid[{i}]": t for i, t in enumerate(pyramid)}, "final": final, "logits": logits}
     return {"features" if kind == "head" else "output": result}
 
 
