@@ -238,7 +238,12 @@ class StageRunner:
         info = load_model_state(model, payload["model"], required=stage.requires, strict=self.config.strict_load,
                                 source=f"checkpoint {source}")
         inherited = info["modules"]
-        return inherited, checkpoint_digests(payload["model"], inherited), str(source)
+        # Reference of the frozen check: the loaded state. After a strict load it is the checkpoint's
+        # own (asserted here); after a lenient one it is what was loaded plus the initialised rest.
+        reference = module_digests(model, inherited)
+        if self.config.strict_load and reference != checkpoint_digests(payload["model"], inherited):
+            raise CheckpointError(f"{source}: loaded state differs from the checkpoint's")
+        return inherited, reference, str(source)
 
     # -- main -----------------------------------------------------------------------------------
 
@@ -270,6 +275,7 @@ class StageRunner:
         else:
             inherited, reference, source = self._hand_over(model, stage)
         frozen = apply_freeze(model, stage.trainable)
+        reference = {m: d for m, d in reference.items() if m in frozen}  # trainable parts may move
         # Frozen modules not handed over must not move either: reference = their initial state.
         initial = module_digests(model, [m for m in frozen if m not in reference])
         if resume_payload is not None:

@@ -1,0 +1,75 @@
+"""Tiny synthetic data and recipes for the training-engine tests (imported by test_train_*.py).
+
+16x128 range images, 32x96 camera images, 6 scans per sequence, narrow small backbones: each
+stage trains a few iterations in about a second on two CPU cores.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pyfu_registry.data.synthetic import ScannerConfig, SynthConfig, write_dataset
+from pyfu_registry.recipe import Recipe, load_recipe
+
+REPO = Path(__file__).resolve().parent.parent
+CROP = {"top": 0, "left": 48, "height": 10, "width": 32}
+
+
+def tiny_recipe_data(root: Path, out_dir: Path, stages: list[dict] | None = None, **train) -> dict:
+    """A complete tiny PyFu recipe as a mapping."""
+    stages = stages if stages is not None else [
+        {"name": "lidar", "iterations": 3, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}},
+        {"name": "camera", "iterations": 2, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}},
+        {"name": "fusion", "iterations": 3, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
+    ]
+    return {
+        "name": "tiny",
+        "data": {"dataset": "synthetic", "root": str(root),
+                 "range_image": {"height": 16, "width": 128, "fov_up_deg": 2.0, "fov_down_deg": -24.8},
+                 "camera_image": {"height": 32, "width": 96}, "overlap": CROP,
+                 "train_sequences": ["00"], "valid_sequences": ["08"]},
+        "model": {
+            "num_classes": 20,
+            "lidar_backbone": {"name": "small_rv", "params": {"widths": [8, 8, 12, 16, 16], "fpn_channels": 8,
+                                                              "head_channels": 8}},
+            "camera_backbone": {"name": "small_camera", "params": {"widths": [8, 12, 16, 16], "fpn_channels": 8,
+                                                                   "head_channels": 8}},
+            "fusion": {"channels": 8, "levels": [{"grid_stride": [2, 4]}, {"grid_stride": [4, 8]},
+                                                 {"grid_stride": [8, 16]}]},
+            "head": {"name": "pyramid_fusion", "params": {"channels": 8}},
+        },
+        "train": {"out_dir": str(out_dir), "progress": False, "log_every": 1, "stages": stages, **train},
+    }
+
+
+def write_recipe(path: Path, data: dict) -> Path:
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def tiny_recipe(root: Path, out_dir: Path, stages: list[dict] | None = None, overrides=(), **train) -> Recipe:
+    path = write_recipe(out_dir.parent / f"{out_dir.name}.yaml", tiny_recipe_data(root, out_dir, stages, **train))
+    return load_recipe(path, list(overrides))
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    """A tiny synthetic SemanticKITTI-layout data set (sequences 00 and 08, 6 scans each)."""
+    root = tmp_path_factory.mktemp("train_data") / "synthetic"
+    write_dataset(root, SynthConfig(sequences=("00", "08"), scans=6, seed=3,
+                                    scanner=ScannerConfig(beams=16, columns=128), image_hw=(32, 96)))
+    return root
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_root, tmp_path_factory) -> tuple[Recipe, Path, list]:
+    """The three stages trained once (fp32), shared by the tests that inspect their outputs."""
+    from pyfu_registry.train.engine import train
+
+    out = tmp_path_factory.mktemp("train_run") / "run"
+    recipe = tiny_recipe(tiny_root, out)
+    results = train(recipe)
+    return recipe, out, results
