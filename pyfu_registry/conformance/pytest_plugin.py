@@ -28,6 +28,7 @@ from .select import Selection
 
 OPTION = "--pyfu-conformance"
 SUITE = "pyfu-conformance"
+MARKER = "pyfu_conformance"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -40,7 +41,7 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    config.addinivalue_line("markers", "pyfu_conformance: a generated pyfu plugin conformance check")
+    config.addinivalue_line("markers", f"{MARKER}: a generated pyfu plugin conformance check")
 
 
 @pytest.hookimpl(wrapper=True)
@@ -101,7 +102,7 @@ class ConformanceItem(pytest.Item):
     def __init__(self, *, check: Check, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.check = check
-        self.add_marker("pyfu_conformance")
+        self.add_marker(MARKER)
 
     def runtest(self) -> None:
         parent = self.parent
@@ -130,12 +131,13 @@ class BrokenPluginItem(pytest.Item):
     def __init__(self, *, broken: BrokenPlugin, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self.broken = broken
+        self.add_marker(MARKER)
 
     def runtest(self) -> None:
         raise ConformanceFailure(str(self.broken))
 
     def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> str:
-        return f"plugin entry point failed to load: {excinfo.value}"
+        return f"plugin could not be registered: {excinfo.value}"
 
     def reportinfo(self) -> tuple[Path | str, int | None, str]:
         return self.path, None, f"{self.broken.distribution} {self.broken.entry_point} [loads]"
