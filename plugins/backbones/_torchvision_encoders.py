@@ -159,14 +159,17 @@ def replace_batchnorm(module: nn.Module, norm: EncoderNorm) -> nn.Module:
 
 
 def _replace_stem(conv: nn.Conv2d, in_channels: int, stride: Stride) -> nn.Conv2d:
-    """The stem convolution with ``in_channels`` inputs and ``stride`` (same kernel and padding)."""
+    """The stem convolution with ``in_channels`` inputs and ``stride`` (same kernel and padding;
+    a new one is initialised as torchvision initialises its convolutions, Kaiming normal fan-out)."""
     if conv.in_channels == in_channels:
         conv.stride = stride
         return conv
-    return nn.Conv2d(
+    stem = nn.Conv2d(
         in_channels, conv.out_channels, conv.kernel_size, stride, conv.padding,
         conv.dilation, conv.groups, conv.bias is not None,
     )
+    nn.init.kaiming_normal_(stem.weight, mode="fan_out", nonlinearity="relu")
+    return stem
 
 
 def _first_strided_conv(module: nn.Module) -> nn.Conv2d:
@@ -194,7 +197,7 @@ def efficientnet_encoder(
     features = net.features
     factors = [2] + [c.stride for c in setting] + [1]
     strided = [i for i, f in enumerate(factors) if f == 2]
-    for rank, stage in enumerate(strided[:horizontal_only]):
+    for stage in strided[:horizontal_only]:
         if stage == 0:
             continue  # the stem is rebuilt below
         _first_strided_conv(features[stage][0]).stride = (1, 2)
