@@ -295,8 +295,9 @@ class CameraDataset(Dataset):
             self.labels = load_label_config("cityscapes")
             self.kind = "kitti_semantic"
         else:
-            if config.dataset == "pandaset":
-                raise DataError("PandaSet has no camera labels: set data.camera_root to a KITTI semantic folder")
+            if config.dataset != "synthetic":
+                raise DataError(f"{config.root}: the {config.dataset} data set has no camera labels; set "
+                                "data.camera_root to a KITTI semantic segmentation folder for the camera stage")
             self.labels = load_label_config(config.label_config or DATASET_LABEL_CONFIG[config.dataset])
             sequences = config.train_sequences if split == "train" else config.valid_sequences
             frames = [f for seq in sequences for f in list_frames(config.root, seq)]
