@@ -7,7 +7,7 @@ data:
   root: data/synthetic
   range_image: {height: 32, width: 512, fov_up_deg: 2.0, fov_down_deg: -24.8}
   camera_image: {height: 96, width: 320}
-  overlap: {top: 4, left: 192, height: 24, width: 128}
+  overlap: {top: 0, left: 197, height: 20, width: 118}   # from `pyfu data overlap` on the synthetic set
   train_sequences: ["00"]
   valid_sequences: ["08"]
 model:
