@@ -123,7 +123,14 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
 
 
 def _report(matrix, names: list[str]) -> dict[str, Any]:
-    return {"miou": matrix.miou(), "per_class": matrix.per_class(names), "points": matrix.num_points}
+    """mIoU (dev kit: absent classes count 0), per-class IoU, and the mIoU over the classes present
+    in the ground truth (``miou_present``, a readable figure for data sets with few classes)."""
+    per_class = matrix.per_class(names)
+    gt = matrix.matrix.sum(axis=0)
+    present = [names[c] for c in matrix.include if gt[c] > 0]
+    miou_present = sum(per_class[n] for n in present) / len(present) if present else 0.0
+    return {"miou": matrix.miou(), "miou_present": miou_present, "present_classes": present,
+            "per_class": per_class, "points": matrix.num_points}
 
 
 def evaluation_loader(recipe: Recipe, split: str, purpose: str, data: DataHooks, batch_size: int) -> DataLoader:

@@ -25,6 +25,7 @@ COMMAND_MODULES = (
     "train_cmd",
     "eval_cmd",
     "predict_cmd",
+    "demo_cmd",
 )
 
 EXIT_BAD_INPUT = 2

@@ -1,0 +1,187 @@
+"""The CPU demo: synthetic data → lidar → camera → fusion → evaluation, in a few minutes.
+
+1. generate the synthetic street data set at reduced resolution (skipped when present);
+2. train the PyFu recipe (``recipes/demo_cpu.yaml``: PFB + PFH) stage by stage;
+3. train the late-fusion-only variant's fusion stage (``recipes/demo_late_fusion.yaml``) from the
+   *same* pretrained backbones (the PyFu run's camera-stage checkpoint);
+4. evaluate both on the validation sequence and compare with the lidar backbone alone (the
+   fallback logits of the same model), write pictures, curves and a results table.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .errors import PyfuError
+
+#: Variants the demo compares: (key, label, recipe file, stages trained by this variant).
+VARIANTS = {
+    "pyfu": ("PyFu (PFB + PFH)", "demo_cpu.yaml"),
+    "late_fusion": ("late fusion only (LF)", "demo_late_fusion.yaml"),
+    "pfb": ("PFB + lidar head", "demo_pfb.yaml"),
+}
+
+
+@dataclass
+class DemoConfig:
+    """What the demo does; the defaults take a few minutes on two CPU cores."""
+
+    out: Path = Path("outputs/demo")
+    scans: int = 40
+    beams: int = 32
+    columns: int = 512
+    image_hw: tuple[int, int] = (96, 320)
+    seed: int = 0
+    iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 300, "camera": 150, "fusion": 200})
+    batch_size: int = 8
+    variants: tuple[str, ...] = ("late_fusion", "pyfu")
+    precision: str = "bf16"
+    progress: bool = True
+    recipes_dir: Path | None = None
+    pictures: int = 4
+    resume: bool = False
+
+
+def find_recipes(explicit: Path | None = None) -> Path:
+    """The repository's ``recipes`` folder (next to the package, or in the working directory)."""
+    candidates = [explicit] if explicit else [Path(__file__).resolve().parent.parent / "recipes", Path.cwd() / "recipes"]
+    for candidate in candidates:
+        if candidate and (candidate / "demo_cpu.yaml").is_file():
+            return candidate
+    raise PyfuError("recipes/demo_cpu.yaml not found: run the demo from a clone of the repository "
+                    "(or pass --recipes DIR)")
+
+
+def _say(message: str) -> None:
+    print(f"[demo] {message}", file=sys.stderr, flush=True)
+
+
+def make_data(config: DemoConfig) -> Path:
+    """Generate the synthetic data set under ``OUT/data`` unless an identical one is there."""
+    from .data.synthetic import ScannerConfig, SynthConfig, read_stats, write_dataset
+
+    root = config.out / "data"
+    synth = SynthConfig(sequences=("00", "08"), scans=config.scans, seed=config.seed,
+                        scanner=ScannerConfig(beams=config.beams, columns=config.columns), image_hw=config.image_hw)
+    stats = read_stats(root) if root.is_dir() else None
+    wanted = {"sequences": ["00", "08"], "scans": config.scans, "seed": config.seed, "image_hw": list(config.image_hw)}
+    if stats and all(stats.get("generator", {}).get(k) == v for k, v in wanted.items()) and \
+            stats["generator"]["scanner"]["beams"] == config.beams and \
+            stats["generator"]["scanner"]["columns"] == config.columns:
+        _say(f"data set present in {root}")
+        return root
+    if root.exists():
+        shutil.rmtree(root)
+    t0 = time.perf_counter()
+    write_dataset(root, synth, workers=2)
+    _say(f"generated {2 * config.scans} scans ({config.beams}x{config.columns}, image "
+         f"{config.image_hw[0]}x{config.image_hw[1]}) in {time.perf_counter() - t0:.0f} s -> {root}")
+    return root
+
+
+def _overrides(config: DemoConfig, root: Path, run_dir: Path, stages: list[str], recipe_stages: list[str]) -> list[str]:
+    values = [f"data.root={root}", f"train.out_dir={run_dir}", f"train.precision={config.precision}",
+              f"train.progress={'true' if config.progress else 'false'}", "train.log_every=10"]
+    for index, name in enumerate(recipe_stages):
+        if name in config.iterations:
+            values.append(f"train.stages[{index}].iterations={config.iterations[name]}")
+        values.append(f"train.stages[{index}].batch_size={config.batch_size}")
+    return values
+
+
+def run_demo(config: DemoConfig) -> dict[str, Any]:
+    """Run the whole demo; returns (and writes to ``OUT/results.json``) the comparison."""
+    from .evaluate import evaluate
+    from .predict import predict
+    from .recipe import load_recipe
+    from .train.engine import train
+
+    unknown = [v for v in config.variants if v not in VARIANTS]
+    if unknown:
+        raise PyfuError(f"unknown demo variant(s) {unknown}; known: {sorted(VARIANTS)}")
+    recipes = find_recipes(config.recipes_dir)
+    config.out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t_start = time.perf_counter()
+    root = make_data(config)
+    timings["data"] = time.perf_counter() - t_start
+
+    base_dir = config.out / "runs" / "pyfu"
+    variants = ["pyfu"] + [v for v in config.variants if v != "pyfu"]
+    reports: dict[str, dict] = {}
+    samples_per_s: dict[str, float] = {}
+    for variant in variants:
+        label, recipe_file = VARIANTS[variant]
+        probe = load_recipe(recipes / recipe_file)
+        recipe_stages = [s.name for s in probe.train.stages]
+        run_dir = config.out / "runs" / variant
+        overrides = _overrides(config, root, run_dir, [], recipe_stages)
+        if variant == "pyfu":
+            stages = recipe_stages
+        else:
+            stages = ["fusion"]
+            overrides.append(f"train.stages[{recipe_stages.index('fusion')}].init_from={base_dir / 'camera'}")
+        recipe = load_recipe(recipes / recipe_file, overrides)
+        _say(f"training {label}: stages {', '.join(stages)}")
+        t0 = time.perf_counter()
+        results = train(recipe, stages=stages, resume=config.resume)
+        timings[f"train {variant}"] = time.perf_counter() - t0
+        for result in results:
+            samples_per_s[f"{variant}/{result.name}"] = round(result.samples_per_s, 2)
+        t0 = time.perf_counter()
+        reports[variant] = evaluate(recipe, str(run_dir / "fusion"))
+        timings[f"eval {variant}"] = time.perf_counter() - t0
+        if variant == "pyfu" and config.pictures:
+            t0 = time.perf_counter()
+            predict(recipe, str(run_dir / "fusion"), config.out / "predictions", pictures=True,
+                    max_pictures=config.pictures)
+            timings["predict pyfu"] = time.perf_counter() - t0
+
+    rows = [("lidar only (lidar backbone)", reports["pyfu"]["lidar"])]
+    rows += [(VARIANTS[v][0], reports[v]["fused"]) for v in variants if v != "pyfu"]
+    rows.append((VARIANTS["pyfu"][0], reports["pyfu"]["fused"]))
+    table = []
+    for label, part in rows:
+        table.append({"variant": label,
+                      "miou_points": part["points"]["miou"], "miou_points_present": part["points"]["miou_present"],
+                      "miou_range_view": part["range_view"]["miou"],
+                      "miou_range_view_present": part["range_view"]["miou_present"]})
+    timings["total"] = time.perf_counter() - t_start
+    pictures = config.out / "pictures"
+    pictures.mkdir(exist_ok=True)
+    for variant in variants:
+        for stage_dir in sorted((config.out / "runs" / variant).glob("*/curves.png")):
+            shutil.copyfile(stage_dir, pictures / f"curves_{variant}_{stage_dir.parent.name}.png")
+    if (config.out / "predictions" / "pictures").is_dir():
+        for png in sorted((config.out / "predictions" / "pictures").glob("*.png")):
+            shutil.copyfile(png, pictures / png.name)
+    summary = {"table": table, "present_classes": reports["pyfu"]["lidar"]["points"]["present_classes"],
+               "timings_s": {k: round(v, 1) for k, v in timings.items()}, "samples_per_s": samples_per_s,
+               "iterations": config.iterations, "batch_size": config.batch_size, "precision": config.precision,
+               "scans_per_sequence": config.scans, "reports": reports}
+    (config.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
+    (config.out / "results.md").write_text(format_table(summary) + "\n")
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """The mIoU table (validation sequence 08, overlap field of view)."""
+    lines = [
+        "mIoU (%) on the validation sequence, overlap field of view",
+        f"{'variant':30} {'points (kNN, FoV)':>18} {'present cls':>12} {'range view crop':>16} {'present cls':>12}",
+    ]
+    for row in summary["table"]:
+        lines.append(f"{row['variant']:30} {100 * row['miou_points']:18.1f} {100 * row['miou_points_present']:12.1f} "
+                     f"{100 * row['miou_range_view']:16.1f} {100 * row['miou_range_view_present']:12.1f}")
+    lines.append("")
+    lines.append("mIoU: dev-kit definition over all 19 classes (absent classes count 0); 'present cls': mean over the "
+                 f"{len(summary['present_classes'])} classes present in the ground truth "
+                 f"({', '.join(summary['present_classes'])}).")
+    lines.append("time (s): " + ", ".join(f"{k} {v}" for k, v in summary["timings_s"].items()))
+    return "\n".join(lines)
