@@ -21,7 +21,7 @@ sizes by the ceil rule of :mod:`pyfu_registry.specs`):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import ClassVar, Generic, NamedTuple, TypeVar
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
 
 import torch
 from pydantic import BaseModel, ConfigDict
@@ -64,6 +64,8 @@ class Plugin(ABC, Generic[P]):
     summary: ClassVar[str] = ""
     Params: ClassVar[type[PluginParams]] = PluginParams
     api_version: ClassVar[int] = PLUGIN_API_VERSION
+    #: Small parameters for the conformance suite (narrow widths for big backbones).
+    conformance_params: ClassVar[dict[str, Any]] = {}
 
     def parse_params(self, raw: dict | PluginParams | None) -> P:
         """Validate raw recipe parameters into this plugin's ``Params`` (raises pydantic errors)."""

@@ -169,23 +169,42 @@ class Registry:
             both = " and ".join(f"{c.qualified_name} ({c.module})" for c in candidates)
             raise PluginError(f"{kind} {bare!r} is registered by more than one distribution: {both}; "
                               f"pick one with a qualified name, e.g. {candidates[0].qualified_name!r}")
-        raise PluginError(self._unknown_message(kind, name))
+        raise PluginError(self.unknown_message(name, kind))
 
-    def _unknown_message(self, kind: str, name: str) -> str:
-        bare = name.rpartition(":")[2]
+    def lookup(self, name: str, kind: str | None = None) -> PluginInfo:
+        """The one plugin called ``name`` (or ``dist:name``) of any kind, or of ``kind`` when given.
+
+        Raises :class:`PluginError` naming the plugin when none, or more than one, matches.
+        """
+        if kind:
+            return self.get(kind, name)
+        found = self.find(name)
+        if len(found) == 1:
+            return found[0]
+        if found:
+            kinds = sorted({i.kind for i in found})
+            if len(kinds) == 1:
+                return self.get(kinds[0], name)  # raises the conflict message naming both
+            listed = ", ".join(f"{i.kind} {i.qualified_name}" for i in found)
+            raise PluginError(f"{name!r} names more than one plugin ({listed}); pick one with --kind")
+        raise PluginError(self.unknown_message(name))
+
+    def unknown_message(self, name: str, kind: str | None = None) -> str:
+        """Why ``name`` is not available: disabled, failed to load, or unknown (with close names)."""
+        dist, _, bare = name.rpartition(":")
+        what = kind or "plugin"
         for info in self.disabled:
-            if info.kind == kind and info.name == bare:
-                return f"{kind} {name!r} is disabled (by {DISABLE_ENV} or --disable-plugin)"
+            if info.name == bare and (kind is None or info.kind == kind) and (not dist or info.distribution == dist):
+                return f"{what} {name!r} ({info.kind} from {info.distribution}) is disabled (by {DISABLE_ENV} or --disable-plugin)"
         for broken in self.broken:
             if broken.entry_point.split(" ")[0] == bare:
-                return f"{kind} {name!r} failed to load: {broken}"
-        message = f"no {kind} named {name!r}"
-        close = difflib.get_close_matches(bare, self.names(kind), n=3, cutoff=0.5)
+                return f"{what} {name!r} failed to load: {broken}"
+        names = self.names(kind)
+        message = f"no {what} named {name!r}"
+        close = difflib.get_close_matches(bare, names, n=3, cutoff=0.5)
         if close:
-            message += f"; did you mean {' or '.join(repr(c) for c in close)}?"
-        elif self.names(kind):
-            message += f"; registered: {', '.join(self.names(kind))}"
-        return message
+            return message + f"; did you mean {' or '.join(repr(c) for c in close)}?"
+        return message + (f"; registered: {', '.join(names)}" if names else "; no plugins are installed")
 
     def names(self, kind: str | None = None) -> list[str]:
         """Registered plugin names of ``kind`` (all kinds when None), sorted."""

@@ -89,8 +89,10 @@ def test_graph_json_counts_parameters_without_weights(capsys):
     assert graph["parameters"] == sum(p.numel() for p in model.parameters())
     nodes = {n["name"]: n for n in graph["nodes"]}
     assert nodes["lidar_backbone"]["parameters"] == sum(p.numel() for p in model.lidar_backbone.parameters())
-    assert nodes["pfb.level1"]["outputs"]["fused"] == {"channels": 32, "stride": [4, 8], "size": [6, 16]}
-    assert nodes["classifier"]["outputs"]["logits"]["size"] == [24, 128]
+    crop = load_recipe(DEMO).data.overlap
+    assert nodes["pfb.level1"]["outputs"]["fused"] == {
+        "channels": 32, "stride": [4, 8], "size": [-(-crop.height // 4), -(-crop.width // 8)]}
+    assert nodes["classifier"]["outputs"]["logits"]["size"] == [crop.height, crop.width]
     assert {"from": "camera_backbone.final", "to": "late_fusion.camera"} in graph["edges"]
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..conformance import find_plugin, run_checks
+from ..conformance import run_checks
 from ..errors import PluginError
 from ..interfaces import KINDS
 from ..registry import get_registry
@@ -35,7 +35,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    info = find_plugin(get_registry(), args.name, args.kind)
+    info = get_registry().lookup(args.name, args.kind)
     params = None
     if args.params is not None:
         try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from ..errors import PluginError
 from ..interfaces import KINDS
 from ..registry import DISABLE_ENV, PluginInfo, get_registry
 from ._common import format_table, print_json
@@ -59,31 +58,8 @@ def parameter_rows(info: PluginInfo) -> list[tuple[str, str, str, str]]:
     return rows
 
 
-def find_plugin(name: str, kind: str | None) -> PluginInfo:
-    """A plugin by name (and kind), with a clear error for unknown or ambiguous names."""
-    registry = get_registry()
-    if kind:
-        return registry.get(kind, name)
-    matches = registry.find(name)
-    if not matches:
-        for k in KINDS:  # reuse the registry's message (did you mean, disabled, broken)
-            try:
-                registry.get(k, name)
-            except PluginError as error:
-                message = str(error)
-                if "did you mean" in message or "disabled" in message or "failed to load" in message:
-                    raise
-        raise PluginError(f"no plugin named {name!r}; `pyfu plugins list` shows the registered ones")
-    if len(matches) > 1:
-        if len({m.kind for m in matches}) == 1:
-            return registry.get(matches[0].kind, name)  # raises the conflict error naming both
-        kinds = ", ".join(sorted({m.kind for m in matches}))
-        raise PluginError(f"{name!r} names plugins of several kinds ({kinds}); add --kind")
-    return matches[0]
-
-
 def _show(args: argparse.Namespace) -> int:
-    info = find_plugin(args.name, args.kind)
+    info = get_registry().lookup(args.name, args.kind)
     if args.json:
         print_json({**_describe(info), "params_schema": info.plugin.Params.model_json_schema()})
         return 0

@@ -22,10 +22,10 @@ from ..specs import Size
 from .checks import CHECKS, Check, PromiseBroken, Subject
 from .inputs import REFERENCE_SIZES, default_input_spec
 from .report import CheckResult, ConformanceReport
-from .select import find_plugin, select_plugins
+from .select import select_plugins
 
 __all__ = [
-    "CHECKS", "Check", "CheckResult", "ConformanceReport", "PromiseBroken", "checks_for", "find_plugin",
+    "CHECKS", "Check", "CheckResult", "ConformanceReport", "PromiseBroken", "checks_for",
     "make_subject", "run_checks", "select_plugins",
 ]
 

@@ -22,7 +22,7 @@ import pytest
 
 from ..errors import PluginError
 from ..registry import BrokenPlugin, PluginInfo, get_registry
-from . import ConformanceReport, checks_for, find_plugin, make_subject, run_checks, select_plugins
+from . import ConformanceReport, checks_for, make_subject, run_checks, select_plugins
 from .checks import Check, Subject
 from .select import Selection
 
@@ -164,7 +164,7 @@ def pyfu_conformance() -> Callable[..., ConformanceReport]:
     def conform(plugin: Any, params: Mapping[str, Any] | None = None, *, kind: str | None = None,
                 **options: Any) -> ConformanceReport:
         if isinstance(plugin, str):
-            plugin = find_plugin(get_registry(), plugin, kind)
+            plugin = get_registry().lookup(plugin, kind)
         report = run_checks(plugin, params, **options)
         if not report.passed:
             pytest.fail(str(report), pytrace=False)
