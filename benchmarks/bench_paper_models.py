@@ -5,13 +5,16 @@ achieved FLOP/s as a fraction of a plain matmul's measured in the same run.
 FLOPs are counted by ``torch.utils.flop_counter.FlopCounterMode`` on the meta device (no
 weights, no compute): 2 x multiply-adds of convolutions and matrix products; element-wise ops,
 pooling, interpolation and ``grid_sample`` are not counted. Latency: batch 1,
-``torch.inference_mode``, median of ``--runs`` after ``--warmup`` runs. PFH = pyramid head +
+``torch.inference_mode``, median (or ``--stat min``) of ``--runs`` rounds after ``--warmup``; a
+round runs every component in both precisions once. PFH = pyramid head +
 late fusion + classifier (+ upsampling to the crop); PFB includes pooling the projection mapping.
 
     .venv/bin/python benchmarks/bench_paper_models.py [--recipe R] [--runs 3] [--warmup 1] [--no-bf16]
-        [--channels-last] [--threads N]
+        [--channels-last] [--threads N] [--stat median|min]
 
-Latencies on a shared machine move with its load: the load average is printed at start and end.
+Latencies on a shared machine move with its load (printed at start and end): with two OpenMP
+threads on a busy 2-core machine every barrier waits for a descheduled thread and latencies grow
+up to 30x; ``--threads 1`` stays stable there. ``--channels-last`` is what makes bf16 pay off on CPU.
 """
 
 from __future__ import annotations
@@ -103,7 +106,8 @@ def count_flops(recipe) -> dict[str, int]:
     return flops
 
 
-def median_seconds(fn: Callable[[], object], warmup: int, runs: int, autocast: bool) -> float:
+def seconds(fn: Callable[[], object], warmup: int, runs: int, autocast: bool) -> list[float]:
+    """Wall-clock seconds of ``runs`` calls after ``warmup`` calls, under inference mode (+ bf16 autocast)."""
     ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
     with torch.inference_mode(), ctx:
         for _ in range(warmup):
@@ -113,14 +117,13 @@ def median_seconds(fn: Callable[[], object], warmup: int, runs: int, autocast: b
             start = time.perf_counter()
             fn()
             times.append(time.perf_counter() - start)
-    return statistics.median(times)
+    return times
 
 
 def matmul_flops_per_second(dtype: torch.dtype, n: int, warmup: int = 2, runs: int = 5) -> float:
-    """FLOP/s of an ``n x n`` by ``n x n`` matmul in ``dtype`` (the machine's practical peak)."""
+    """FLOP/s of an ``n x n`` by ``n x n`` matmul in ``dtype``, best of ``runs`` (the practical peak)."""
     a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
-    seconds = median_seconds(lambda: torch.mm(a, b), warmup, runs, autocast=False)
-    return 2 * n ** 3 / seconds
+    return 2 * n ** 3 / min(seconds(lambda: torch.mm(a, b), warmup, runs, autocast=False))
 
 
 def main() -> None:
@@ -132,6 +135,7 @@ def main() -> None:
     parser.add_argument("--no-bf16", action="store_true", help="fp32 only")
     parser.add_argument("--channels-last", action="store_true", help="model and images in channels_last memory format")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
+    parser.add_argument("--stat", choices=("median", "min"), default="median", help="latency statistic over the runs")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -162,13 +166,22 @@ def main() -> None:
     peaks = {"fp32": matmul_flops_per_second(torch.float32, args.matmul_size)}
     if not args.no_bf16:
         peaks["bf16"] = matmul_flops_per_second(torch.bfloat16, args.matmul_size)
-    latency: dict[str, dict[str, float]] = {}
+    states = {}
     for label, autocast in dtypes:
         ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
         with torch.inference_mode(), ctx:
-            state = chain(parts, inputs)
-        latency[label] = {name: median_seconds(lambda f=f: f(state), args.warmup, args.runs, autocast)
-                          for name, f in parts.items()}
+            states[label] = chain(parts, inputs)
+    # Round robin (every component and precision once per round), so that load changes on a
+    # shared machine spread over all entries instead of hitting one.
+    times: dict[str, dict[str, list[float]]] = {label: {name: [] for name in parts} for label, _ in dtypes}
+    for round_index in range(args.warmup + args.runs):
+        for label, autocast in dtypes:
+            for name, f in parts.items():
+                t = seconds(lambda f=f, st=states[label]: f(st), 0, 1, autocast)
+                if round_index >= args.warmup:
+                    times[label][name] += t
+    reduce = statistics.median if args.stat == "median" else min
+    latency = {label: {name: reduce(ts) for name, ts in per.items()} for label, per in times.items()}
 
     header = f"{'component':<16} {'params (M)':>10} {'GFLOP':>8}"
     for label in latency:
@@ -186,8 +199,8 @@ def main() -> None:
     for label, peak in peaks.items():
         print(f"plain {label} matmul {args.matmul_size}^3: {peak / 1e9:.1f} GFLOP/s")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"FLOPs: 2 x multiply-adds of conv/matmul (FlopCounterMode, meta device); latency: batch 1, median of "
-          f"{args.runs} after {args.warmup} warm-up; load average {load:.2f} at end; {time.perf_counter() - t0:.0f} s")
+    print(f"FLOPs: 2 x multiply-adds of conv/matmul (FlopCounterMode, meta device); latency: batch 1, {args.stat} of "
+          f"{args.runs} rounds after {args.warmup} warm-up; load average {load:.2f} at end; {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
