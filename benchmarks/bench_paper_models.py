@@ -199,8 +199,9 @@ def main() -> None:
     for label, peak in peaks.items():
         print(f"plain {label} matmul {args.matmul_size}^3: {peak / 1e9:.1f} GFLOP/s")
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"FLOPs: 2 x multiply-adds of conv/matmul (FlopCounterMode, meta device); latency: batch 1, {args.stat} of "
-          f"{args.runs} rounds after {args.warmup} warm-up; load average {load:.2f} at end; {time.perf_counter() - t0:.0f} s")
+    print(f"FLOPs: 2 x multiply-adds of conv/matmul (FlopCounterMode, meta device); latency: batch 1, "
+          f"{args.stat} of {args.runs} rounds after {args.warmup} warm-up; load average {load:.2f} at end; "
+          f"{time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
