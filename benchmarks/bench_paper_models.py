@@ -32,7 +32,6 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from pyfu_registry import build_model, load_recipe
-from pyfu_registry.geometry.resample import pool_mapping
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RECIPE = ROOT / "recipes" / "paper" / "semantic_kitti_pfb_pfh_brb_bb.yaml"
@@ -53,16 +52,12 @@ def fusion_parts(model: nn.Module) -> dict[str, Callable]:
         return model.camera_backbone(inputs["camera"])
 
     def pfb(inputs: dict) -> object:
-        mappings = {g: pool_mapping(inputs["mapping"], g) for g in fn.grids}
-        return fn.pfb(inputs["lidar"].pyramid, inputs["camera_out"].pyramid, mappings), mappings
+        mappings = fn.pool_mappings(inputs["mapping"])
+        return fn.pyramid_backbone(inputs["lidar"], inputs["camera_out"], mappings), mappings
 
     def pfh(inputs: dict) -> torch.Tensor:
         levels, mappings = inputs["pfb"]
-        features = fn.head(levels)
-        for module, secondary in zip(fn.late_fusion, (inputs["camera_out"].final, inputs["lidar"].final)):
-            features = module(features, secondary, mappings[module.grid_stride])
-        return torch.nn.functional.interpolate(fn.classifier(features), size=fn.crop.size, mode="bilinear",
-                                               align_corners=False)
+        return fn.pyramid_head(levels, inputs["lidar"], inputs["camera_out"], mappings)
 
     def total(inputs: dict) -> object:
         return model(inputs["range"], inputs["camera"], inputs["mapping"])

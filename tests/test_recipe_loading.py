@@ -28,6 +28,13 @@ def test_deep_merge_merges_mappings_and_replaces_lists():
     assert base["a"]["c"] == [1, 2]  # inputs untouched
 
 
+def test_switching_plugin_drops_the_old_plugins_params():
+    base = {"head": {"name": "pyramid_fusion", "params": {"late_fusion": True, "channels": 8}}}
+    assert deep_merge(base, {"head": {"name": "lidar_semantic"}}) == {"head": {"name": "lidar_semantic"}}
+    same = deep_merge(base, {"head": {"name": "pyramid_fusion", "params": {"channels": 16}}})
+    assert same["head"]["params"] == {"late_fusion": True, "channels": 16}
+
+
 def test_extends_chain_and_overrides(write_recipe):
     path = write_recipe({"model": {"fusion": {"channels": 16}}})
     recipe = load_recipe(path, ["model.fusion.levels[0].block.name=irb", "train.seed=7", "data.overlap.width=64"])

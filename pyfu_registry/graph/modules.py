@@ -74,15 +74,27 @@ class FusionNetwork(nn.Module):
         grids = [m.grid_stride for m in (pfb.fusion_modules if pfb else [])] + [m.grid_stride for m in late_fusion]
         self.grids: tuple[Stride, ...] = tuple(dict.fromkeys(grids))
 
-    def forward(self, lidar: BackboneFeatures, camera: BackboneFeatures, mapping: torch.Tensor) -> torch.Tensor:
-        mappings = {g: pool_mapping(mapping, g) for g in self.grids}
-        features = lidar.final
-        if self.pfb is not None:
-            features = self.head(self.pfb(lidar.pyramid, camera.pyramid, mappings))
+    def pool_mappings(self, mapping: torch.Tensor) -> dict[Stride, torch.Tensor]:
+        """The stride-(1,1) mapping pooled once to every grid the modules use."""
+        return {g: pool_mapping(mapping, g) for g in self.grids}
+
+    def pyramid_backbone(self, lidar: BackboneFeatures, camera: BackboneFeatures,
+                         mappings: dict[Stride, torch.Tensor]) -> list[torch.Tensor] | None:
+        """PFB: the fused multi-scale levels (None without a PFB)."""
+        return None if self.pfb is None else self.pfb(lidar.pyramid, camera.pyramid, mappings)
+
+    def pyramid_head(self, levels: list[torch.Tensor] | None, lidar: BackboneFeatures, camera: BackboneFeatures,
+                     mappings: dict[Stride, torch.Tensor]) -> torch.Tensor:
+        """PFH: head over the levels (or the lidar decoder's features), late fusion, classifier."""
+        features = lidar.final if levels is None else self.head(levels)
         for module, secondary in zip(self.late_fusion, (camera.final, lidar.final)):
             features = module(features, secondary, mappings[module.grid_stride])
         logits = self.classifier(features)
         return F.interpolate(logits, size=self.crop.size, mode="bilinear", align_corners=False)
+
+    def forward(self, lidar: BackboneFeatures, camera: BackboneFeatures, mapping: torch.Tensor) -> torch.Tensor:
+        mappings = self.pool_mappings(mapping)
+        return self.pyramid_head(self.pyramid_backbone(lidar, camera, mappings), lidar, camera, mappings)
 
 
 class PyFuOutput(NamedTuple):

@@ -38,11 +38,18 @@ def read_yaml(path: Path) -> dict[str, Any]:
     return data
 
 
+def _names_another_plugin(base: Any, update: dict[str, Any]) -> bool:
+    """A plugin reference (a mapping with ``name``) switching to another plugin: the base's
+    ``params`` belong to the old plugin, so the reference is replaced, not merged."""
+    return isinstance(base, dict) and "name" in update and "name" in base and update["name"] != base["name"]
+
+
 def deep_merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
-    """``update`` merged into a copy of ``base``: mappings recursively, other values replaced."""
+    """``update`` merged into a copy of ``base``: mappings recursively, other values replaced,
+    and a plugin reference that names a different plugin replaced whole."""
     merged = copy.deepcopy(base)
     for key, value in update.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+        if isinstance(value, dict) and isinstance(merged.get(key), dict) and not _names_another_plugin(merged[key], value):
             merged[key] = deep_merge(merged[key], value)
         else:
             merged[key] = copy.deepcopy(value)
