@@ -33,12 +33,12 @@ class DemoConfig:
     """What the demo does; the defaults take a few minutes on two CPU cores."""
 
     out: Path = Path("outputs/demo")
-    scans: int = 40
+    scans: int = 60
     beams: int = 32
     columns: int = 512
     image_hw: tuple[int, int] = (96, 320)
     seed: int = 0
-    iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 300, "camera": 150, "fusion": 200})
+    iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 400, "camera": 200, "fusion": 300})
     batch_size: int = 8
     variants: tuple[str, ...] = ("late_fusion", "pyfu")
     precision: str = "bf16"
@@ -46,6 +46,7 @@ class DemoConfig:
     recipes_dir: Path | None = None
     pictures: int = 4
     resume: bool = False
+    val_every: int = 100
 
 
 def find_recipes(explicit: Path | None = None) -> Path:
@@ -91,6 +92,8 @@ def _overrides(config: DemoConfig, root: Path, run_dir: Path, stages: list[str],
     for index, name in enumerate(recipe_stages):
         if name in config.iterations:
             values.append(f"train.stages[{index}].iterations={config.iterations[name]}")
+            if config.iterations[name] >= 2 * config.val_every:
+                values.append(f"train.stages[{index}].val_every={config.val_every}")
         values.append(f"train.stages[{index}].batch_size={config.batch_size}")
     return values
 

@@ -40,11 +40,12 @@ def _upscale(picture: np.ndarray, rows: int) -> np.ndarray:
 
 
 def range_view_picture(scan: ScanPrediction, labels: Any, crop: Crop) -> np.ndarray:
-    """Ground truth above prediction (fused where available), crop outlined, RGB uint8."""
+    """Ground truth, lidar-only prediction and (when available) the fused prediction, top to
+    bottom, the overlap crop outlined; RGB uint8."""
     gt = scan.batch["range_labels"][scan.batch_index].numpy()
-    pred = (scan.fused_rv if scan.fused_rv is not None else scan.lidar_rv).numpy()
+    rows = [gt, scan.lidar_rv.numpy()] + ([scan.fused_rv.numpy()] if scan.fused_rv is not None else [])
     panels = []
-    for ids in (gt, pred):
+    for ids in rows:
         picture = labels.colourise(ids).astype(np.uint8).copy()
         picture[crop.top, crop.left:crop.left + crop.width] = 255
         picture[crop.top + crop.height - 1, crop.left:crop.left + crop.width] = 255
@@ -52,7 +53,10 @@ def range_view_picture(scan: ScanPrediction, labels: Any, crop: Crop) -> np.ndar
         picture[crop.top:crop.top + crop.height, crop.left + crop.width - 1] = 255
         panels.append(_upscale(picture, 128))
     gap = np.full((4, gt.shape[1], 3), 255, np.uint8)
-    return np.concatenate([panels[0], gap, panels[1]], axis=0)
+    stacked = [panels[0]]
+    for panel in panels[1:]:
+        stacked += [gap, panel]
+    return np.concatenate(stacked, axis=0)
 
 
 def camera_picture(scan: ScanPrediction, labels: Any, crop: Crop) -> np.ndarray | None:

@@ -31,9 +31,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Generates the synthetic data set, trains lidar -> camera -> fusion (PyFu) and the late-fusion "
         "variant's fusion stage from the same backbones, evaluates, and prints a mIoU table. A few minutes on CPU.")
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: outputs/demo)")
-    parser.add_argument("--scans", type=int, default=40, help="scans per sequence (default: 40)")
+    parser.add_argument("--scans", type=int, default=60, help="scans per sequence (default: 60)")
     parser.add_argument("--iterations", type=_iterations, metavar="N|stage=N,...",
-                        help="training iterations (default: lidar=300,camera=150,fusion=200)")
+                        help="training iterations (default: lidar=400,camera=200,fusion=300)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--variants", default="late_fusion,pyfu",
                         help="fusion variants to train and compare: late_fusion, pyfu, pfb (default: late_fusion,pyfu)")
