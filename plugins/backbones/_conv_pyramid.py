@@ -80,3 +80,13 @@ class ConvPyramidNet(nn.Module):
         final = self.semantic_head(self.fpn(taps))
         logits = F.interpolate(self.classifier(final), size=x.shape[-2:], mode="bilinear", align_corners=False)
         return BackboneFeatures(tuple(taps), final, logits)
+
+
+class ConvPyramidBackbone:
+    """Static and runtime side of the small backbones; mixed in before a kind base."""
+
+    def output_spec(self, params: ConvPyramidParams, input_spec: BackboneInput) -> BackboneSpec:
+        return conv_pyramid_spec(params, input_spec)
+
+    def build(self, params: ConvPyramidParams, input_spec: BackboneInput) -> nn.Module:
+        return ConvPyramidNet(params, input_spec)

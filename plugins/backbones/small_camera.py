@@ -6,13 +6,10 @@ level); the camera's own logits at full image resolution.
 
 from __future__ import annotations
 
-from torch import nn
-
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import CameraBackbone
-from pyfu_registry.specs import BackboneInput, BackboneSpec
 
-from ._conv_pyramid import ConvPyramidNet, ConvPyramidParams, conv_pyramid_spec
+from ._conv_pyramid import ConvPyramidBackbone, ConvPyramidParams
 
 
 class SmallCameraParams(ConvPyramidParams):
@@ -21,16 +18,10 @@ class SmallCameraParams(ConvPyramidParams):
     taps: tuple[int, int, int] = (1, 2, 3)
 
 
-class SmallCamera(CameraBackbone[SmallCameraParams]):
+class SmallCamera(ConvPyramidBackbone, CameraBackbone[SmallCameraParams]):
     name = "small_camera"
     summary = "Small image CNN (conv stages, two-way FPN, semantic head) for CPU demos"
     Params = SmallCameraParams
-
-    def output_spec(self, params: SmallCameraParams, input_spec: BackboneInput) -> BackboneSpec:
-        return conv_pyramid_spec(params, input_spec)
-
-    def build(self, params: SmallCameraParams, input_spec: BackboneInput) -> nn.Module:
-        return ConvPyramidNet(params, input_spec)
 
 
 @hookimpl

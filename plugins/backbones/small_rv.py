@@ -7,13 +7,10 @@ with plain conv stages instead of EfficientNet-B1.
 
 from __future__ import annotations
 
-from torch import nn
-
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import LidarBackbone
-from pyfu_registry.specs import BackboneInput, BackboneSpec
 
-from ._conv_pyramid import ConvPyramidNet, ConvPyramidParams, conv_pyramid_spec
+from ._conv_pyramid import ConvPyramidBackbone, ConvPyramidParams
 
 
 class SmallRangeViewParams(ConvPyramidParams):
@@ -22,16 +19,10 @@ class SmallRangeViewParams(ConvPyramidParams):
     taps: tuple[int, int, int] = (2, 3, 4)
 
 
-class SmallRangeView(LidarBackbone[SmallRangeViewParams]):
+class SmallRangeView(ConvPyramidBackbone, LidarBackbone[SmallRangeViewParams]):
     name = "small_rv"
     summary = "Small range-view CNN (conv stages, two-way FPN, semantic head) for CPU demos"
     Params = SmallRangeViewParams
-
-    def output_spec(self, params: SmallRangeViewParams, input_spec: BackboneInput) -> BackboneSpec:
-        return conv_pyramid_spec(params, input_spec)
-
-    def build(self, params: SmallRangeViewParams, input_spec: BackboneInput) -> nn.Module:
-        return ConvPyramidNet(params, input_spec)
 
 
 @hookimpl
