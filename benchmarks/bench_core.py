@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 from pathlib import Path
 
 import torch
@@ -21,6 +20,7 @@ import torch.nn.functional as F
 from pyfu_registry import build_model, load_recipe, validate_recipe
 from pyfu_registry.geometry.resample import pool_mapping, resample_to_crop, resample_to_size, sample_camera_features
 from pyfu_registry.graph.modules import PyFuModel
+from timing import median_time  # benchmarks/timing.py, beside this script
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -51,16 +51,6 @@ def hand_wired_forward(model: PyFuModel, range_image, camera_image, mapping):
     lidar_final = resample_to_crop(lidar.final, lf_lidar.secondary_stride, crop, lf_lidar.grid_stride)
     features = lf_lidar.block(torch.cat([features, lf_lidar.align(lidar_final)], 1))
     return F.interpolate(net.classifier(features), size=crop.size, mode="bilinear", align_corners=False)
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

@@ -7,8 +7,6 @@ Prints the median wall time of each stage over the repeats.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
@@ -22,6 +20,7 @@ from pyfu_registry.geometry import (
 )
 from pyfu_registry.metrics import ConfusionMatrix
 from pyfu_registry.postprocess import knn_refine
+from timing import median_time  # benchmarks/timing.py, beside this script
 
 # KITTI odometry sequence 00-like calibration and image size.
 P2 = np.array([[718.856, 0.0, 607.1928, 45.38225], [0.0, 718.856, 185.2157, -0.1130887], [0.0, 0.0, 1.0, 0.003779761]])
@@ -47,16 +46,6 @@ def synthetic_scan(num_points: int, seed: int = 0) -> np.ndarray:
     pts = np.stack([r * np.cos(elevation) * np.cos(azimuth), r * np.cos(elevation) * np.sin(azimuth),
                     r * np.sin(elevation), rng.random(azimuth.shape)], axis=1)
     return pts.astype(np.float32)
-
-
-def median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def main() -> None:
