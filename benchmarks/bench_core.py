@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import time
 from pathlib import Path
 
 import torch
@@ -58,7 +59,11 @@ def main() -> None:
     parser.add_argument("--recipe", default=str(REPO / "recipes" / "demo_cpu.yaml"))
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch intra-op threads (0: torch's default; 1 is steadier on a busy 2-core machine)")
     args = parser.parse_args()
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     recipe = load_recipe(args.recipe)
     if recipe.model.fusion is None or not recipe.model.late_fusion and recipe.model.head.name != "pyramid_fusion":
@@ -72,11 +77,15 @@ def main() -> None:
               torch.cat([torch.rand(b, 2, *plan.crop.size) * 2 - 1, (torch.rand(b, 1, *plan.crop.size) > 0.3).float()], 1))
     with torch.inference_mode():
         assert torch.equal(model(*inputs).logits, hand_wired_forward(model, *inputs)), "outputs differ"
-        # interleave the two so drift in machine load affects both alike
+        # alternate call by call, so drift in machine load affects both alike
         resolver, by_hand = [], []
-        for _ in range(3):
-            resolver.append(median_time(lambda: model(*inputs), args.repeats))
-            by_hand.append(median_time(lambda: hand_wired_forward(model, *inputs), args.repeats))
+        for _ in range(2):
+            model(*inputs), hand_wired_forward(model, *inputs)  # warm-up
+        for _ in range(args.repeats):
+            for times, fn in ((resolver, model), (by_hand, hand_wired_forward)):
+                start = time.perf_counter()
+                fn(*inputs) if fn is model else fn(model, *inputs)
+                times.append(time.perf_counter() - start)
     resolver_s, hand_s = statistics.median(resolver), statistics.median(by_hand)
     print(f"recipe {recipe.name}, batch {b}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"{'measure':<34}{'time':>12}")
