@@ -82,9 +82,10 @@ def main() -> None:
         for _ in range(2):
             model(*inputs), hand_wired_forward(model, *inputs)  # warm-up
         for _ in range(args.repeats):
-            for times, fn in ((resolver, model), (by_hand, hand_wired_forward)):
+            for times, forward in ((resolver, lambda: model(*inputs)),
+                                   (by_hand, lambda: hand_wired_forward(model, *inputs))):
                 start = time.perf_counter()
-                fn(*inputs) if fn is model else fn(model, *inputs)
+                forward()
                 times.append(time.perf_counter() - start)
     resolver_s, hand_s = statistics.median(resolver), statistics.median(by_hand)
     print(f"recipe {recipe.name}, batch {b}, torch {torch.__version__}, {torch.get_num_threads()} threads")
