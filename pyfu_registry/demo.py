@@ -20,7 +20,8 @@ from typing import Any
 
 from .errors import PyfuError
 
-#: Variants the demo compares: (key, label, recipe file, stages trained by this variant).
+#: Variants the demo compares: key -> (label, recipe file). ``pyfu`` trains all three stages; the
+#: others train their fusion stage only, from the PyFu run's camera-stage checkpoint.
 VARIANTS = {
     "pyfu": ("PyFu (PFB + PFH)", "demo_cpu.yaml"),
     "late_fusion": ("late fusion only (LF)", "demo_late_fusion.yaml"),
@@ -41,7 +42,7 @@ class DemoConfig:
     iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 400, "camera": 200, "fusion": 300})
     batch_size: int = 8
     variants: tuple[str, ...] = ("late_fusion", "pyfu")
-    precision: str = "bf16"
+    precision: str = "fp32"  # bf16 autocast trains ~20% faster on CPU but ended ~2 mIoU points lower here
     progress: bool = True
     recipes_dir: Path | None = None
     pictures: int = 4
@@ -86,7 +87,8 @@ def make_data(config: DemoConfig) -> Path:
     return root
 
 
-def _overrides(config: DemoConfig, root: Path, run_dir: Path, stages: list[str], recipe_stages: list[str]) -> list[str]:
+def _overrides(config: DemoConfig, root: Path, run_dir: Path, recipe_stages: list[str]) -> list[str]:
+    """``--set`` values that point a demo recipe at the demo's data, folder and iteration counts."""
     values = [f"data.root={root}", f"train.out_dir={run_dir}", f"train.precision={config.precision}",
               f"train.progress={'true' if config.progress else 'false'}", "train.log_every=10"]
     for index, name in enumerate(recipe_stages):
@@ -124,7 +126,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         probe = load_recipe(recipes / recipe_file)
         recipe_stages = [s.name for s in probe.train.stages]
         run_dir = config.out / "runs" / variant
-        overrides = _overrides(config, root, run_dir, [], recipe_stages)
+        overrides = _overrides(config, root, run_dir, recipe_stages)
         if variant == "pyfu":
             stages = recipe_stages
         else:

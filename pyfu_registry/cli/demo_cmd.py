@@ -37,7 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--variants", default="late_fusion,pyfu",
                         help="fusion variants to train and compare: late_fusion, pyfu, pfb (default: late_fusion,pyfu)")
-    parser.add_argument("--precision", choices=["fp32", "bf16"], default="bf16")
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32",
+                        help="fp32 (default) or bf16 autocast (about 20%% faster on AVX-512 CPUs, slightly less accurate)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--recipes", type=Path, help="recipes folder (default: the repository's)")
     parser.add_argument("--resume", action="store_true", help="continue / reuse finished stages in OUT")
