@@ -187,6 +187,126 @@ def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision
     return matrix
 
 
+def make_optimizer(config: StageConfig, params: list[tuple[str, nn.Parameter]]) -> torch.optim.Optimizer:
+    """SGD or Adam over the stage's trainable ``(name, parameter)`` pairs. In the fusion stage the camera
+    backbone's parameters form their own group (``camera_lr``); outside the camera and fusion stages
+    camera-backbone parameters are not optimized."""
+    main_params = [p for n, p in params if not n.startswith("camera_backbone.") or config.name == "camera"]
+    camera_params = [p for n, p in params if n.startswith("camera_backbone.") and config.name == "fusion"]
+    groups = [{"params": main_params, "lr": config.optimizer.lr}]
+    if camera_params:
+        groups.append({"params": camera_params, "lr": config.camera_lr or config.optimizer.lr})
+    opt_cfg = config.optimizer
+    if opt_cfg.name == "sgd":
+        return torch.optim.SGD(groups, lr=opt_cfg.lr, momentum=opt_cfg.momentum, weight_decay=opt_cfg.weight_decay)
+    return torch.optim.Adam(groups, lr=opt_cfg.lr, weight_decay=opt_cfg.weight_decay)
+
+
+@dataclass
+class ThroughputWindow:
+    """One logging window, as the ``train`` record reports it."""
+
+    steps: int
+    elapsed: float
+    samples: int
+    loss: float  # mean per step
+    samples_per_s: float
+    frozen_s: float  # per step
+    trainable_s: float  # per step
+    frozen_total: float
+    step_total: float
+
+
+class Throughput:
+    """Loss and timing of the current logging window, and the totals over the counted windows
+    (the stage result's samples/s and seconds per step)."""
+
+    def __init__(self) -> None:
+        self.total_samples = 0
+        self.total_time = 0.0
+        self.total_frozen = 0.0
+        self.total_step = 0.0
+        self.total_steps = 0
+        self._new_window()
+
+    def _new_window(self) -> None:
+        self.loss = 0.0
+        self.steps = 0
+        self.samples = 0
+        self.t0 = time.perf_counter()
+        self.frozen = 0.0
+        self.step = 0.0
+
+    def add(self, loss: float, samples: int, frozen_s: float, step_s: float) -> None:
+        """One step: its loss, samples over all ranks, frozen-forward and trainable-step seconds."""
+        self.loss += loss
+        self.steps += 1
+        self.samples += samples
+        self.frozen += frozen_s
+        self.step += step_s
+
+    def window(self) -> ThroughputWindow:
+        """The current window up to now."""
+        elapsed = time.perf_counter() - self.t0
+        return ThroughputWindow(steps=self.steps, elapsed=elapsed, samples=self.samples,
+                                loss=self.loss / self.steps, samples_per_s=self.samples / max(elapsed, 1e-9),
+                                frozen_s=self.frozen / self.steps, trainable_s=self.step / self.steps,
+                                frozen_total=self.frozen, step_total=self.step)
+
+    def next_window(self, window: ThroughputWindow, *, count: bool) -> None:
+        """Add ``window`` to the totals when ``count``, and start a new one."""
+        if count:
+            self.total_samples += window.samples
+            self.total_time += window.elapsed
+            self.total_frozen += window.frozen_total
+            self.total_step += window.step_total
+            self.total_steps += window.steps
+        self._new_window()
+
+    @property
+    def samples_per_s(self) -> float:
+        return self.total_samples / max(self.total_time, 1e-9) if self.total_steps else 0.0
+
+    @property
+    def frozen_s_per_step(self) -> float:
+        return self.total_frozen / self.total_steps if self.total_steps else 0.0
+
+    @property
+    def trainable_s_per_step(self) -> float:
+        return self.total_step / self.total_steps if self.total_steps else 0.0
+
+
+@dataclass
+class _RunState:
+    """What one run of a stage works with: built by ``StageRunner._prepare``; ``iteration`` advances,
+    the data/validation fields are filled in after the restore (or start)."""
+
+    model: nn.Module
+    stage: Stage
+    net: nn.Module  # the trainable part, DDP-wrapped when distributed
+    params: list[tuple[str, nn.Parameter]]
+    optimizer: torch.optim.Optimizer
+    schedule: PolySchedule
+    scaler: torch.amp.GradScaler
+    dataset: Dataset
+    iters_per_epoch: int
+    max_iterations: int
+    num_classes: int
+    weights: list[float] | None
+    weight_tensor: torch.Tensor | None
+    inherited: list[str]  # handed-over modules
+    reference: dict[str, str]  # digests of the frozen handed-over modules
+    initial: dict[str, str]  # digests of the frozen modules not handed over
+    source: str
+    frozen: list[str]
+    saved: list[str]
+    iteration: int = 0
+    sampler: ResumableSampler | None = None
+    valid_loader: DataLoader | None = None
+    valid: dict[str, Any] = field(default_factory=dict)
+    names: list[str] = field(default_factory=list)
+
+
 # --- the stage runner --------------------------------------------------------------------------
 
 class StageRunner:
@@ -248,266 +368,347 @@ class StageRunner:
     # -- main -----------------------------------------------------------------------------------
 
     def run(self) -> StageResult:
-        cfg, ctx, train_cfg = self.config, self.ctx, self.recipe.train
-        resume_payload = None
+        payload = self._load_resume()
+        if payload is not None and payload.get("complete"):
+            return self._skip_complete(payload)
+        self._prepare_directory(fresh=payload is None)
+        seed_everything(self.recipe.train.seed)
+        state = self._prepare(payload)
+        if payload is not None:
+            self._restore(state, payload)
+        else:
+            self._start(state)
+        state.sampler = ResumableSampler(state.dataset, self.ctx.world_size, self.ctx.rank, self.recipe.train.seed)
+        state.valid_loader = self._valid_loader(state.stage) if self.ctx.is_main else None
+        state.valid = dict(payload.get("valid", {})) if payload else {}
+        state.names = class_names(self.recipe, state.num_classes)
+
+        stopped, meter = self._train(state)
+        result = StageResult(self.config.name, self.dir, self.ckpt_path, False, state.iteration, state.max_iterations,
+                             samples_per_s=meter.samples_per_s, frozen_s_per_step=meter.frozen_s_per_step,
+                             trainable_s_per_step=meter.trainable_s_per_step)
+        if stopped and state.iteration < state.max_iterations:
+            self._checkpoint(state, False)
+            self.log.write("stopped", iteration=state.iteration, reason=f"stop_after={self.stop_after}")
+            return result
+        return self._finish(state, result)
+
+    # -- resume / skip --------------------------------------------------------------------------
+
+    def _load_resume(self) -> dict[str, Any] | None:
+        """The stage's own checkpoint when resuming and there is one."""
         if self.resume and self.ckpt_path.is_file():
-            resume_payload = load_checkpoint(self.ckpt_path)
-            if resume_payload.get("complete"):
-                if ctx.is_main:
-                    print(f"[{cfg.name}] already complete in {self.ckpt_path}; skipping", file=sys.stderr)
-                return StageResult(cfg.name, self.dir, self.ckpt_path, True, int(resume_payload["iteration"]),
-                                   int(resume_payload["max_iterations"]), dict(resume_payload.get("valid", {})),
-                                   skipped=True)
-        if resume_payload is None and ctx.is_main:
+            return load_checkpoint(self.ckpt_path)
+        return None
+
+    def _skip_complete(self, payload: dict[str, Any]) -> StageResult:
+        if self.ctx.is_main:
+            print(f"[{self.config.name}] already complete in {self.ckpt_path}; skipping", file=sys.stderr)
+        return StageResult(self.config.name, self.dir, self.ckpt_path, True, int(payload["iteration"]),
+                           int(payload["max_iterations"]), dict(payload.get("valid", {})), skipped=True)
+
+    def _prepare_directory(self, *, fresh: bool) -> None:
+        """A fresh run starts with an empty metrics log; all ranks wait for rank 0."""
+        if fresh and self.ctx.is_main:
             self.dir.mkdir(parents=True, exist_ok=True)
             (self.dir / "metrics.jsonl").unlink(missing_ok=True)
-        barrier(ctx)
+        barrier(self.ctx)
 
-        seed_everything(train_cfg.seed)
+    # -- set-up ---------------------------------------------------------------------------------
+
+    def _prepare(self, payload: dict[str, Any] | None) -> _RunState:
+        """Model, hand-over, freezing, optimizer, data, schedule, scaler, class weights and DDP, in that order."""
+        cfg, ctx = self.config, self.ctx
         model = self.model_factory(self.recipe).to(ctx.device)
         stage = build_stage(cfg, model)
-        if resume_payload is not None:
-            load_model_state(model, resume_payload["model"], strict=True, source=f"checkpoint {self.ckpt_path}")
-            handover = resume_payload["handover"]
-            inherited = list(handover["modules"])
-            reference = dict(handover["digests"])
-            source = handover["source"]
-        else:
-            inherited, reference, source = self._hand_over(model, stage)
+        inherited, reference, source = self._inherit(model, stage, payload)
+        frozen, reference, initial = self._freeze(model, stage, reference, payload)
+        saved = sorted(set(inherited) | set(stage.trainable))
+        self._sync_batchnorm(stage)
+        params = self._trainable_parameters(model, stage)
+        optimizer = make_optimizer(cfg, params)
+        dataset, iters_per_epoch = self._train_dataset(stage)
+        max_iterations = cfg.iterations or cfg.epochs * iters_per_epoch  # type: ignore[operator]
+        schedule = PolySchedule(optimizer, max_iterations, cfg.optimizer.poly_power)
+        scaler = torch.amp.GradScaler("cuda", enabled=self.precision == "fp16")
+        num_classes = stage_num_classes(self.recipe, cfg.name)
+        weights = self._class_weights(stage, num_classes)
+        weight_tensor = None if weights is None else torch.tensor(weights, dtype=torch.float32, device=ctx.device)
+        net = self._wrap_ddp(stage)
+        return _RunState(model=model, stage=stage, net=net, params=params, optimizer=optimizer, schedule=schedule,
+                         scaler=scaler, dataset=dataset, iters_per_epoch=iters_per_epoch,
+                         max_iterations=max_iterations, num_classes=num_classes, weights=weights,
+                         weight_tensor=weight_tensor, inherited=inherited, reference=reference, initial=initial,
+                         source=source, frozen=frozen, saved=saved)
+
+    def _inherit(self, model: nn.Module, stage: Stage,
+                 payload: dict[str, Any] | None) -> tuple[list[str], dict[str, str], str]:
+        """Resuming: the stage's own state and its recorded hand-over; else the previous stage's hand-over."""
+        if payload is None:
+            return self._hand_over(model, stage)
+        load_model_state(model, payload["model"], strict=True, source=f"checkpoint {self.ckpt_path}")
+        handover = payload["handover"]
+        return list(handover["modules"]), dict(handover["digests"]), handover["source"]
+
+    def _freeze(self, model: nn.Module, stage: Stage, reference: dict[str, str],
+                payload: dict[str, Any] | None) -> tuple[list[str], dict[str, str], dict[str, str]]:
+        """Freeze all but the trainable part; returns the frozen modules and the references of the frozen check."""
         frozen = apply_freeze(model, stage.trainable)
         reference = {m: d for m, d in reference.items() if m in frozen}  # trainable parts may move
         # Frozen modules not handed over must not move either: reference = their initial state.
         initial = module_digests(model, [m for m in frozen if m not in reference])
-        if resume_payload is not None:
-            initial.update(dict(resume_payload["handover"].get("initial", {})))
-        saved = sorted(set(inherited) | set(stage.trainable))
+        if payload is not None:
+            initial.update(dict(payload["handover"].get("initial", {})))
+        return frozen, reference, initial
 
-        if train_cfg.sync_batchnorm and ctx.enabled:
+    def _sync_batchnorm(self, stage: Stage) -> None:
+        ctx = self.ctx
+        if self.recipe.train.sync_batchnorm and ctx.enabled:
             if ctx.device.type == "cuda":
                 stage.part = nn.SyncBatchNorm.convert_sync_batchnorm(stage.part)
             elif ctx.is_main:
                 print("pyfu: sync_batchnorm needs CUDA (SyncBatchNorm has no CPU kernel); using per-rank "
                       "BatchNorm on CPU", file=sys.stderr)
 
+    def _trainable_parameters(self, model: nn.Module, stage: Stage) -> list[tuple[str, nn.Parameter]]:
         params = trainable_parameters(model, stage.trainable)
         if not params:
-            raise PyfuError(f"stage {cfg.name!r} has no trainable parameters")
-        main_params = [p for n, p in params if not n.startswith("camera_backbone.") or cfg.name == "camera"]
-        camera_params = [p for n, p in params if n.startswith("camera_backbone.") and cfg.name == "fusion"]
-        groups = [{"params": main_params, "lr": cfg.optimizer.lr}]
-        if camera_params:
-            groups.append({"params": camera_params, "lr": cfg.camera_lr or cfg.optimizer.lr})
-        opt_cfg = cfg.optimizer
-        if opt_cfg.name == "sgd":
-            optimizer: torch.optim.Optimizer = torch.optim.SGD(groups, lr=opt_cfg.lr, momentum=opt_cfg.momentum,
-                                                               weight_decay=opt_cfg.weight_decay)
-        else:
-            optimizer = torch.optim.Adam(groups, lr=opt_cfg.lr, weight_decay=opt_cfg.weight_decay)
+            raise PyfuError(f"stage {self.config.name!r} has no trainable parameters")
+        return params
 
+    def _train_dataset(self, stage: Stage) -> tuple[Dataset, int]:
+        """The augmented training split and the iterations per epoch of one process."""
+        cfg, ctx = self.config, self.ctx
         dataset = self.data.build_dataset(self.recipe.data, "train", stage.purpose, augment_options(cfg))
         per_rank = len(dataset) // ctx.world_size
         iters_per_epoch = per_rank // cfg.batch_size
         if iters_per_epoch < 1:
             raise PyfuError(f"stage {cfg.name!r}: batch_size {cfg.batch_size} exceeds the {per_rank} training "
                             f"sample(s) per process ({len(dataset)} in total, {ctx.world_size} process(es))")
-        max_iterations = cfg.iterations or cfg.epochs * iters_per_epoch  # type: ignore[operator]
-        schedule = PolySchedule(optimizer, max_iterations, opt_cfg.poly_power)
-        scaler = torch.amp.GradScaler("cuda", enabled=self.precision == "fp16")
+        return dataset, iters_per_epoch
 
-        num_classes = stage_num_classes(self.recipe, cfg.name)
-        weights = self._class_weights(stage, num_classes)
-        weight_tensor = None if weights is None else torch.tensor(weights, dtype=torch.float32, device=ctx.device)
+    def _wrap_ddp(self, stage: Stage) -> nn.Module:
+        """DDP over the trainable part only (the part itself when not distributed)."""
+        ctx = self.ctx
+        if not ctx.enabled:
+            return stage.part
+        ddp_kwargs: dict[str, Any] = {"find_unused_parameters": stage.find_unused_parameters}
+        if ctx.device.type == "cuda":
+            ddp_kwargs["device_ids"] = [ctx.device.index]
+        return torch.nn.parallel.DistributedDataParallel(stage.part, **ddp_kwargs)
 
-        if ctx.enabled:
-            ddp_kwargs: dict[str, Any] = {"find_unused_parameters": stage.find_unused_parameters}
-            if ctx.device.type == "cuda":
-                ddp_kwargs["device_ids"] = [ctx.device.index]
-            net: nn.Module = torch.nn.parallel.DistributedDataParallel(stage.part, **ddp_kwargs)
+    def _restore(self, state: _RunState, payload: dict[str, Any]) -> None:
+        """Optimizer, schedule, scaler, iteration and this rank's RNG state from the resume checkpoint."""
+        ctx, seed = self.ctx, self.recipe.train.seed
+        state.optimizer.load_state_dict(payload["optimizer"])
+        state.schedule.load_state_dict(payload["schedule"])
+        if payload.get("scaler"):
+            state.scaler.load_state_dict(payload["scaler"])
+        state.iteration = int(payload["iteration"])
+        rng = payload.get("rng", [])
+        if len(rng) == ctx.world_size:
+            restore_rng(rng[ctx.rank])
         else:
-            net = stage.part
+            seed_everything(seed + 1009 * ctx.rank + state.iteration)
+            if ctx.is_main:
+                print(f"pyfu: checkpoint has RNG states of {len(rng)} rank(s), this run has {ctx.world_size}; "
+                      "reseeding", file=sys.stderr)
+        self.log.write("resume", iteration=state.iteration, checkpoint=str(self.ckpt_path))
 
-        iteration = 0
-        if resume_payload is not None:
-            optimizer.load_state_dict(resume_payload["optimizer"])
-            schedule.load_state_dict(resume_payload["schedule"])
-            if resume_payload.get("scaler"):
-                scaler.load_state_dict(resume_payload["scaler"])
-            iteration = int(resume_payload["iteration"])
-            rng = resume_payload.get("rng", [])
-            if len(rng) == ctx.world_size:
-                restore_rng(rng[ctx.rank])
-            else:
-                seed_everything(train_cfg.seed + 1009 * ctx.rank + iteration)
-                if ctx.is_main:
-                    print(f"pyfu: checkpoint has RNG states of {len(rng)} rank(s), this run has {ctx.world_size}; "
-                          "reseeding", file=sys.stderr)
-            self.log.write("resume", iteration=iteration, checkpoint=str(self.ckpt_path))
-        else:
-            seed_everything(train_cfg.seed + 1009 * ctx.rank + 17 * (self.index + 1))
-            self.log.write("start", stage=cfg.name, max_iterations=max_iterations, iterations_per_epoch=iters_per_epoch,
-                           world_size=ctx.world_size, device=str(ctx.device), precision=self.precision,
-                           trainable=list(stage.trainable), frozen=frozen, inherited=inherited, source=source,
-                           class_weights=weights, train_samples=len(dataset),
-                           trainable_parameters=sum(p.numel() for _, p in params))
+    def _start(self, state: _RunState) -> None:
+        """Seed this rank for a fresh stage and log its set-up."""
+        ctx = self.ctx
+        seed_everything(self.recipe.train.seed + 1009 * ctx.rank + 17 * (self.index + 1))
+        self.log.write("start", stage=self.config.name, max_iterations=state.max_iterations,
+                       iterations_per_epoch=state.iters_per_epoch, world_size=ctx.world_size, device=str(ctx.device),
+                       precision=self.precision, trainable=list(state.stage.trainable), frozen=state.frozen,
+                       inherited=state.inherited, source=state.source, class_weights=state.weights,
+                       train_samples=len(state.dataset),
+                       trainable_parameters=sum(p.numel() for _, p in state.params))
 
-        sampler = ResumableSampler(dataset, ctx.world_size, ctx.rank, train_cfg.seed)
-        valid_loader = self._valid_loader(stage) if ctx.is_main else None
-        valid: dict[str, Any] = dict(resume_payload.get("valid", {})) if resume_payload else {}
-        names = class_names(self.recipe, num_classes)
+    # -- checkpoint and validation --------------------------------------------------------------
 
-        def checkpoint(complete: bool, extra: dict | None = None) -> None:
-            rng_states = gather_objects(ctx, capture_rng())
-            if not ctx.is_main:
-                return
-            payload = {
-                "stage": cfg.name, "complete": complete, "iteration": iteration, "max_iterations": max_iterations,
-                "epoch": iteration // iters_per_epoch, "world_size": ctx.world_size,
-                "model": model_state(model, saved), "saved_modules": saved,
-                "optimizer": optimizer.state_dict(), "schedule": schedule.state_dict(),
-                "scaler": scaler.state_dict() if scaler.is_enabled() else {},
-                "rng": rng_states, "valid": valid,
-                "handover": {"modules": inherited, "digests": reference, "initial": initial, "source": source},
-                "torch_version": str(torch.__version__), **recipe_payload(self.recipe), **plugin_metadata(),
-                **(extra or {}),
-            }
-            save_checkpoint(self.ckpt_path, payload)
+    def _checkpoint(self, state: _RunState, complete: bool, extra: dict | None = None) -> None:
+        """All ranks contribute their RNG state; rank 0 writes the checkpoint."""
+        ctx = self.ctx
+        rng_states = gather_objects(ctx, capture_rng())
+        if not ctx.is_main:
+            return
+        payload = {
+            "stage": self.config.name, "complete": complete, "iteration": state.iteration,
+            "max_iterations": state.max_iterations, "epoch": state.iteration // state.iters_per_epoch,
+            "world_size": ctx.world_size,
+            "model": model_state(state.model, state.saved), "saved_modules": state.saved,
+            "optimizer": state.optimizer.state_dict(), "schedule": state.schedule.state_dict(),
+            "scaler": state.scaler.state_dict() if state.scaler.is_enabled() else {},
+            "rng": rng_states, "valid": state.valid,
+            "handover": {"modules": state.inherited, "digests": state.reference, "initial": state.initial,
+                         "source": state.source},
+            "torch_version": str(torch.__version__), **recipe_payload(self.recipe), **plugin_metadata(),
+            **(extra or {}),
+        }
+        save_checkpoint(self.ckpt_path, payload)
 
-        def run_validation() -> None:
-            nonlocal valid
-            if valid_loader is not None:
-                matrix = validate_stage(stage, valid_loader, num_classes, self.precision, ctx.device, cfg.val_batches)
-                valid = {"iteration": iteration, "miou": matrix.miou(), "per_class": matrix.per_class(names),
-                         "points": matrix.num_points}
-                self.log.write("valid", iteration=iteration, epoch=iteration / iters_per_epoch,
-                               miou=valid["miou"], per_class=valid["per_class"], pixels=valid["points"])
-            barrier(ctx)
+    def _validate(self, state: _RunState) -> None:
+        """Validation mIoU on rank 0 (when there is a validation split), then a barrier."""
+        if state.valid_loader is not None:
+            matrix = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
+                                    self.ctx.device, self.config.val_batches)
+            state.valid = {"iteration": state.iteration, "miou": matrix.miou(),
+                           "per_class": matrix.per_class(state.names), "points": matrix.num_points}
+            self.log.write("valid", iteration=state.iteration, epoch=state.iteration / state.iters_per_epoch,
+                           miou=state.valid["miou"], per_class=state.valid["per_class"],
+                           pixels=state.valid["points"])
+        barrier(self.ctx)
 
-        progress = None
-        if ctx.is_main and train_cfg.progress:
-            from tqdm import tqdm
+    # -- training loop --------------------------------------------------------------------------
 
-            progress = tqdm(total=max_iterations, initial=iteration, desc=f"{cfg.name}", dynamic_ncols=True,
-                            file=sys.stderr, leave=True)
-        set_train_mode(model, stage.trainable, True)
-        window = {"loss": 0.0, "n": 0, "samples": 0, "t0": time.perf_counter(), "frozen": 0.0, "step": 0.0}
-        totals = {"samples": 0, "time": 0.0, "frozen": 0.0, "step": 0.0, "steps": 0}
-        stopped = False
-        steps_this_run = 0
+    def _train(self, state: _RunState) -> tuple[bool, Throughput]:
+        """Train until ``max_iterations`` or ``stop_after``; returns whether it stopped early and the meter.
+        A KeyboardInterrupt leaves a checkpoint behind."""
+        progress = self._progress_bar(state)
+        set_train_mode(state.model, state.stage.trainable, True)
+        meter = Throughput()
         try:
-            while iteration < max_iterations and not stopped:
-                epoch = iteration // iters_per_epoch
-                sampler.set_epoch(epoch)
-                sampler.skip = (iteration % iters_per_epoch) * cfg.batch_size
-                generator = torch.Generator().manual_seed(train_cfg.seed * 7919 + epoch * 131 + ctx.rank)
-                loader = DataLoader(dataset, batch_size=cfg.batch_size, sampler=sampler, collate_fn=self.data.collate,
-                                    num_workers=self.recipe.data.num_workers, drop_last=True, generator=generator,
-                                    pin_memory=ctx.device.type == "cuda")
-                for batch in loader:
-                    batch = to_device(batch, ctx.device)
-                    t0 = time.perf_counter()
-                    with autocast(self.precision, ctx.device):
-                        inputs = stage.frozen_inputs(batch)
-                        t1 = time.perf_counter()
-                        logits = net(*inputs)
-                    loss = weighted_cross_entropy(logits, stage.target(batch), weight_tensor)
-                    if not torch.isfinite(loss):
-                        raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {iteration}; "
-                                        "lower the learning rate or use fp32")
-                    optimizer.zero_grad(set_to_none=True)
-                    scaler.scale(loss).backward()
-                    if cfg.grad_clip:
-                        scaler.unscale_(optimizer)
-                        torch.nn.utils.clip_grad_norm_([p for _, p in params], cfg.grad_clip)
-                    scaler.step(optimizer)
-                    scaler.update()
-                    schedule.step()
-                    if ctx.device.type == "cuda":
-                        torch.cuda.synchronize(ctx.device)
-                    t2 = time.perf_counter()
-                    iteration += 1
-                    steps_this_run += 1
-                    n = int(inputs[-1].shape[0])
-                    window["loss"] += float(loss.detach())
-                    window["n"] += 1
-                    window["samples"] += n * ctx.world_size
-                    window["frozen"] += t1 - t0
-                    window["step"] += t2 - t1
-                    if iteration % train_cfg.log_every == 0 or iteration == max_iterations:
-                        elapsed = time.perf_counter() - window["t0"]
-                        rate = window["samples"] / max(elapsed, 1e-9)
-                        mean_loss = window["loss"] / window["n"]
-                        self.log.write("train", iteration=iteration, epoch=epoch, loss=mean_loss,
-                                       lr=schedule.lr(), samples_per_s=rate, frozen_s=window["frozen"] / window["n"],
-                                       trainable_s=window["step"] / window["n"])
-                        if progress is not None:
-                            progress.set_postfix(loss=f"{mean_loss:.3f}", lr=f"{schedule.lr():.2e}",
-                                                 samples_s=f"{rate:.1f}")
-                        if iteration > 1 or window["n"] > 1:  # the first window includes warm-up
-                            totals["samples"] += window["samples"]
-                            totals["time"] += elapsed
-                            totals["frozen"] += window["frozen"]
-                            totals["step"] += window["step"]
-                            totals["steps"] += window["n"]
-                        window = {"loss": 0.0, "n": 0, "samples": 0, "t0": time.perf_counter(), "frozen": 0.0,
-                                  "step": 0.0}
-                    if progress is not None:
-                        progress.update(1)
-                    if cfg.val_every and iteration % cfg.val_every == 0 and iteration < max_iterations:
-                        run_validation()
-                    if iteration % cfg.checkpoint_every == 0 and iteration < max_iterations:
-                        checkpoint(False)
-                    if iteration >= max_iterations:
-                        break
-                    if self.stop_after is not None and steps_this_run >= self.stop_after:
-                        stopped = True
-                        break
-                if cfg.epochs and iteration % iters_per_epoch == 0 and iteration < max_iterations and not stopped:
-                    run_validation()
+            stopped = self._train_epochs(state, meter, progress)
         except KeyboardInterrupt:
             if progress is not None:
                 progress.close()
-            checkpoint(False)
+            self._checkpoint(state, False)
             raise
         if progress is not None:
             progress.close()
+        return stopped, meter
 
-        result = StageResult(cfg.name, self.dir, self.ckpt_path, False, iteration, max_iterations)
-        if totals["steps"]:
-            result.samples_per_s = totals["samples"] / max(totals["time"], 1e-9)
-            result.frozen_s_per_step = totals["frozen"] / totals["steps"]
-            result.trainable_s_per_step = totals["step"] / totals["steps"]
-        if stopped and iteration < max_iterations:
-            checkpoint(False)
-            self.log.write("stopped", iteration=iteration, reason=f"stop_after={self.stop_after}")
-            return result
+    def _progress_bar(self, state: _RunState) -> Any:
+        if not (self.ctx.is_main and self.recipe.train.progress):
+            return None
+        from tqdm import tqdm
 
-        # -- end of stage: cross-rank identity, frozen check, final checkpoint, plot -------------
-        run_validation()
-        result.valid = valid
-        broadcast_state(stage.part, ctx)  # BN statistics of the trainable part: rank 0's everywhere
-        identity = check_identical(model, ctx)
-        self.log.write("rank_checksum", **identity)
-        if not identity["identical"]:
-            raise RanksDiverged(f"stage {cfg.name!r}: model state differs between ranks: {identity['per_rank']}")
-        now = module_digests(model, list(reference) + list(initial))
-        changed = [m for m, d in {**reference, **initial}.items() if now.get(m) != d]
-        state = model.state_dict()
-        self.log.write("frozen_check", modules={m: {"reference": d, "now": now.get(m),
-                                                    "float_sum": float_checksum(state, [m])}
-                                                for m, d in {**reference, **initial}.items()},
-                       checked_against=source or "initial state", ok=not changed)
-        if changed:
-            raise FrozenModuleChanged(f"stage {cfg.name!r}: frozen module(s) {changed} changed during training "
-                                      f"(parameter/buffer digests differ from {source or 'their initial state'})")
+        return tqdm(total=state.max_iterations, initial=state.iteration, desc=f"{self.config.name}",
+                    dynamic_ncols=True, file=sys.stderr, leave=True)
+
+    def _epoch_loader(self, state: _RunState, epoch: int) -> DataLoader:
+        """This rank's loader for ``epoch``, skipping the batches already done of it (resume)."""
+        cfg, ctx = self.config, self.ctx
+        state.sampler.set_epoch(epoch)
+        state.sampler.skip = (state.iteration % state.iters_per_epoch) * cfg.batch_size
+        generator = torch.Generator().manual_seed(self.recipe.train.seed * 7919 + epoch * 131 + ctx.rank)
+        return DataLoader(state.dataset, batch_size=cfg.batch_size, sampler=state.sampler,
+                          collate_fn=self.data.collate, num_workers=self.recipe.data.num_workers, drop_last=True,
+                          generator=generator, pin_memory=ctx.device.type == "cuda")
+
+    def _train_epochs(self, state: _RunState, meter: Throughput, progress: Any) -> bool:
+        """The loop over epochs and batches; returns True when ``stop_after`` ended it."""
+        cfg = self.config
+        stopped = False
+        steps_this_run = 0
+        while state.iteration < state.max_iterations and not stopped:
+            epoch = state.iteration // state.iters_per_epoch
+            for batch in self._epoch_loader(state, epoch):
+                loss, samples, frozen_s, step_s = self._step(state, batch)
+                state.iteration += 1
+                steps_this_run += 1
+                meter.add(float(loss.detach()), samples * self.ctx.world_size, frozen_s, step_s)
+                if state.iteration % self.recipe.train.log_every == 0 or state.iteration == state.max_iterations:
+                    self._log_window(state, meter, epoch, progress)
+                if progress is not None:
+                    progress.update(1)
+                if cfg.val_every and state.iteration % cfg.val_every == 0 and state.iteration < state.max_iterations:
+                    self._validate(state)
+                if state.iteration % cfg.checkpoint_every == 0 and state.iteration < state.max_iterations:
+                    self._checkpoint(state, False)
+                if state.iteration >= state.max_iterations:
+                    break
+                if self.stop_after is not None and steps_this_run >= self.stop_after:
+                    stopped = True
+                    break
+            if (cfg.epochs and state.iteration % state.iters_per_epoch == 0 and state.iteration < state.max_iterations
+                    and not stopped):
+                self._validate(state)
+        return stopped
+
+    def _step(self, state: _RunState, batch: dict) -> tuple[torch.Tensor, int, float, float]:
+        """One optimizer step; returns the loss, the batch size, and the frozen-forward and trainable-step seconds."""
+        cfg, ctx = self.config, self.ctx
+        batch = to_device(batch, ctx.device)
+        t0 = time.perf_counter()
+        with autocast(self.precision, ctx.device):
+            inputs = state.stage.frozen_inputs(batch)
+            t1 = time.perf_counter()
+            logits = state.net(*inputs)
+        loss = weighted_cross_entropy(logits, state.stage.target(batch), state.weight_tensor)
+        if not torch.isfinite(loss):
+            raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {state.iteration}; "
+                            "lower the learning rate or use fp32")
+        state.optimizer.zero_grad(set_to_none=True)
+        state.scaler.scale(loss).backward()
+        if cfg.grad_clip:
+            state.scaler.unscale_(state.optimizer)
+            torch.nn.utils.clip_grad_norm_([p for _, p in state.params], cfg.grad_clip)
+        state.scaler.step(state.optimizer)
+        state.scaler.update()
+        state.schedule.step()
+        if ctx.device.type == "cuda":
+            torch.cuda.synchronize(ctx.device)
+        t2 = time.perf_counter()
+        return loss, int(inputs[-1].shape[0]), t1 - t0, t2 - t1
+
+    def _log_window(self, state: _RunState, meter: Throughput, epoch: int, progress: Any) -> None:
+        """The ``train`` record of the window just ended; then a new window."""
+        window = meter.window()
+        lr = state.schedule.lr()
+        self.log.write("train", iteration=state.iteration, epoch=epoch, loss=window.loss, lr=lr,
+                       samples_per_s=window.samples_per_s, frozen_s=window.frozen_s, trainable_s=window.trainable_s)
+        if progress is not None:
+            progress.set_postfix(loss=f"{window.loss:.3f}", lr=f"{lr:.2e}",
+                                 samples_s=f"{window.samples_per_s:.1f}")
+        # The first window (the stage's first iteration alone) includes warm-up: not in the totals.
+        meter.next_window(window, count=state.iteration > 1 or window.steps > 1)
+
+    # -- end of stage ---------------------------------------------------------------------------
+
+    def _finish(self, state: _RunState, result: StageResult) -> StageResult:
+        """Final validation, cross-rank identity, frozen check, final checkpoint, ``end`` record and plot."""
+        cfg, ctx = self.config, self.ctx
+        self._validate(state)
+        result.valid = state.valid
+        broadcast_state(state.stage.part, ctx)  # BN statistics of the trainable part: rank 0's everywhere
+        identity = self._check_ranks(state)
+        now = self._check_frozen(state)
         result.complete = True
-        checkpoint(True, {"rank_checksum": identity, "frozen_check": {"ok": True, "digests": now}})
-        self.log.write("end", iteration=iteration, samples_per_s=result.samples_per_s, valid_miou=valid.get("miou"),
-                       frozen_s_per_step=result.frozen_s_per_step, trainable_s_per_step=result.trainable_s_per_step)
+        self._checkpoint(state, True, {"rank_checksum": identity, "frozen_check": {"ok": True, "digests": now}})
+        self.log.write("end", iteration=state.iteration, samples_per_s=result.samples_per_s,
+                       valid_miou=state.valid.get("miou"), frozen_s_per_step=result.frozen_s_per_step,
+                       trainable_s_per_step=result.trainable_s_per_step)
         if ctx.is_main:
             plot_training_curves(self.dir / "metrics.jsonl", self.dir / "curves.png",
                                  title=f"{self.recipe.name}: stage {cfg.name}")
         barrier(ctx)
         return result
+
+    def _check_ranks(self, state: _RunState) -> dict[str, Any]:
+        """Log the cross-rank checksum; raise RanksDiverged when the ranks' model states differ."""
+        identity = check_identical(state.model, self.ctx)
+        self.log.write("rank_checksum", **identity)
+        if not identity["identical"]:
+            raise RanksDiverged(f"stage {self.config.name!r}: model state differs between ranks: {identity['per_rank']}")
+        return identity
+
+    def _check_frozen(self, state: _RunState) -> dict[str, str]:
+        """Log the frozen check; raise FrozenModuleChanged when a frozen module moved. Returns the digests now."""
+        reference, initial, source = state.reference, state.initial, state.source
+        now = module_digests(state.model, list(reference) + list(initial))
+        changed = [m for m, d in {**reference, **initial}.items() if now.get(m) != d]
+        model_dict = state.model.state_dict()
+        self.log.write("frozen_check", modules={m: {"reference": d, "now": now.get(m),
+                                                    "float_sum": float_checksum(model_dict, [m])}
+                                                for m, d in {**reference, **initial}.items()},
+                       checked_against=source or "initial state", ok=not changed)
+        if changed:
+            raise FrozenModuleChanged(f"stage {self.config.name!r}: frozen module(s) {changed} changed during training "
+                                      f"(parameter/buffer digests differ from {source or 'their initial state'})")
+        return now
 
     # -- data helpers ---------------------------------------------------------------------------
 
