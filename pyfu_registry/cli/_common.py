@@ -18,6 +18,14 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a recipe value, e.g. --set model.fusion.channels=64 (repeatable)")
 
 
+def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options ``eval`` and ``predict`` share: checkpoint, split, batch size, camera."""
+    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
+    parser.add_argument("--split", default="valid", choices=["train", "valid"])
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--no-camera", action="store_true", help="run as if the camera were missing (lidar fallback)")
+
+
 def recipe_from_args(args: argparse.Namespace) -> Recipe:
     """Load the recipe named on the command line with its overrides."""
     return load_recipe(args.recipe, args.overrides)

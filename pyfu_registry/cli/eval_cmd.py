@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import PyfuError
-from ._common import add_recipe_arguments, print_json, recipe_from_args
+from ._common import add_checkpoint_arguments, add_recipe_arguments, print_json, recipe_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -14,12 +14,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Range-view pixels inside the overlap crop, and points in the camera FoV after kNN "
         "post-processing; the fused prediction and the lidar backbone's fallback in the same run.")
     add_recipe_arguments(parser)
-    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
-    parser.add_argument("--split", default="valid", choices=["train", "valid"])
-    parser.add_argument("--batch-size", type=int, default=4)
+    add_checkpoint_arguments(parser)
     parser.add_argument("--max-batches", type=int, metavar="N", help="evaluate the first N batches only")
     parser.add_argument("--no-knn", action="store_true", help="per-point labels from the pixel only (no kNN)")
-    parser.add_argument("--no-camera", action="store_true", help="evaluate as if the camera were missing")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.set_defaults(func=_eval)
 

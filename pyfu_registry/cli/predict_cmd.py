@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import PyfuError
-from ._common import add_recipe_arguments, print_json, recipe_from_args
+from ._common import add_checkpoint_arguments, add_recipe_arguments, print_json, recipe_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -14,13 +14,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Points in the overlap take the fused kNN-refined label, all others the lidar "
         "backbone's kNN-refined label (also with --no-camera); labels are original ids (learning_map_inv).")
     add_recipe_arguments(parser)
-    parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
+    add_checkpoint_arguments(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--split", default="valid", choices=["train", "valid"])
     parser.add_argument("--pictures", action="store_true", help="also write PNG pictures (range view, camera)")
     parser.add_argument("--max-pictures", type=int, default=8, metavar="N")
-    parser.add_argument("--no-camera", action="store_true", help="predict with the lidar fallback only")
-    parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.set_defaults(func=_predict)
 
