@@ -32,6 +32,8 @@ PANDAR64_RANGE_IMAGE = {"height": 64, "width": 1800, "fov_up_deg": 15.0, "fov_do
 
 
 def _read_pickle(path: Path) -> pd.DataFrame:
+    """One of PandaSet's gzipped DataFrame pickles. PandaSet ships its point clouds and labels
+    as pickles, and unpickling runs code: read only copies of PandaSet you trust."""
     if not path.is_file():
         raise DataError(f"{path}: file is missing")
     try:
