@@ -15,7 +15,7 @@ from ..data.config import DATASET_NUM_CLASSES
 from ..errors import PluginError, Problem, RecipeError, SpecError
 from ..interfaces import KINDS, PluginParams
 from ..recipe.loader import problems_from_validation
-from ..recipe.schema import PluginRef, Recipe
+from ..recipe.schema import LateFusionConfig, PluginRef, Recipe
 from ..registry import PluginInfo, Registry, get_registry
 from ..specs import (BackboneInput, BackboneSpec, Crop, FeatureSpec, FusionBlockInput, GraphInput, HeadInput,
                      HeadSpec, Stride)
@@ -276,7 +276,7 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
                                                "request late fusion", "remove model.late_fusion (set it to null)")
             plan.classifier_input = features
             return
-    late = model.late_fusion or _default_late_fusion()
+    late = model.late_fusion or LateFusionConfig()
     channels = late.channels or (model.fusion.channels if model.fusion else 128)
     if finest is None:  # late fusion alone: S is the lidar decoder's features cropped to the overlap
         finest = tuple(late.grid_stride or lidar_spec.final.stride)  # type: ignore[assignment]
@@ -301,12 +301,6 @@ def _resolve_remaining(v: _Validator, recipe: Recipe) -> None:
         v.resolve("head", model.head, "model.head")
     if model.late_fusion is not None:
         v.resolve("fusion_block", model.late_fusion.block, "model.late_fusion.block")
-
-
-def _default_late_fusion():
-    from ..recipe.schema import LateFusionConfig
-
-    return LateFusionConfig()
 
 
 def _check_stages(v: _Validator, recipe: Recipe) -> None:
