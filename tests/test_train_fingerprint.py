@@ -1,0 +1,77 @@
+"""The stage fingerprint: stable under what cannot change a stage's result, changed by what can."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pyfu_registry.train.fingerprint import FingerprintError, StageFingerprint, stage_fingerprint
+from train_fixtures import tiny_recipe
+
+ROOT = Path("/nonexistent/data")  # the fingerprint reads the recipe only, never the data
+
+
+def _recipe(tmp_path: Path, out: str = "run", overrides=(), **train):
+    return tiny_recipe(ROOT, tmp_path / out, overrides=overrides, **train)
+
+
+def test_stable_under_output_path_logging_and_validation_changes(tmp_path):
+    base = stage_fingerprint(_recipe(tmp_path), "lidar", {})
+    other = stage_fingerprint(_recipe(tmp_path, "elsewhere", overrides=[
+        "train.log_every=7", "train.progress=true", "train.threads=1", "name=renamed",
+        "train.stages[0].checkpoint_every=5", "train.stages[0].val_every=2", "train.stages[0].val_batches=1"]), 0, {})
+    assert base.digest == other.digest
+    assert base.diff(other) == []
+    assert len(base.digest) == 20 and int(base.digest, 16) >= 0
+
+
+def test_changes_with_learning_rate_and_names_the_path(tmp_path):
+    base = stage_fingerprint(_recipe(tmp_path), "lidar", {})
+    changed = stage_fingerprint(_recipe(tmp_path, overrides=["train.stages[0].optimizer.lr=0.01"]), "lidar", {})
+    assert base.digest != changed.digest
+    assert base.diff(changed) == [("train.stages[0].optimizer.lr", 0.002, 0.01)]
+
+
+@pytest.mark.parametrize("override, path", [
+    ("train.seed=5", "train.seed"),
+    ("train.precision=bf16", "train.precision"),
+    ("data.range_image.height=32", "data.range_image.height"),
+    ("model.lidar_backbone.params.fpn_channels=4", "model.lidar_backbone.params.fpn_channels"),
+])
+def test_changes_with_what_determines_the_result(tmp_path, override, path):
+    base = stage_fingerprint(_recipe(tmp_path), "lidar", {})
+    changed = stage_fingerprint(_recipe(tmp_path, overrides=[override]), "lidar", {})
+    assert [p for p, _, _ in base.diff(changed)] == [path]
+
+
+def test_model_parts_follow_the_stage(tmp_path):
+    recipe = _recipe(tmp_path)
+    changed = _recipe(tmp_path, overrides=["model.fusion.channels=4"])
+    assert stage_fingerprint(recipe, "lidar", {}).digest == stage_fingerprint(changed, "lidar", {}).digest
+    assert stage_fingerprint(recipe, "camera", {}).digest == stage_fingerprint(changed, "camera", {}).digest
+    fusion = stage_fingerprint(recipe, "fusion", {}).diff(stage_fingerprint(changed, "fusion", {}))
+    assert [p for p, _, _ in fusion] == ["model.fusion.channels"]
+    camera = stage_fingerprint(recipe, "camera", {})
+    assert any(p.startswith("model.lidar_backbone.") for p in camera.parts)  # built first: decides the init
+    assert not any(p.startswith("model.camera_backbone") for p in stage_fingerprint(recipe, "lidar", {}).parts)
+
+
+def test_upstream_device_and_plugins_are_parts(tmp_path):
+    recipe = _recipe(tmp_path)
+    a = stage_fingerprint(recipe, "camera", {"lidar": "aaaa"}, device_type="cpu")
+    b = stage_fingerprint(recipe, "camera", {"lidar": "bbbb"}, device_type="cuda")
+    assert {p for p, _, _ in a.diff(b)} == {"upstream.lidar", "device.type"}
+    assert any(p.startswith("plugins.") and p.endswith(":small_camera") for p in a.parts)
+
+
+def test_payload_round_trip_and_tampering_refused(tmp_path):
+    fingerprint = stage_fingerprint(_recipe(tmp_path), "fusion", {"camera": "cccc"})
+    again = StageFingerprint.from_payload(fingerprint.to_payload())
+    assert again == fingerprint and again.parts == fingerprint.parts
+    payload = fingerprint.to_payload()
+    payload["parts"] = dict(payload["parts"], **{"train.seed": 99})
+    with pytest.raises(FingerprintError, match="does not match"):
+        StageFingerprint.from_payload(payload)
+    with pytest.raises(FingerprintError, match="not in the recipe"):
+        stage_fingerprint(_recipe(tmp_path), "nope", {})
