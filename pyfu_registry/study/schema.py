@@ -171,7 +171,9 @@ def load_study(path: str | Path, *, seeds: list[int] | None = None, sets: list[s
     try:
         spec = StudyFile.model_validate(data)
     except ValidationError as error:
-        raise StudyError(problems_from_validation(error), str(path)) from None
+        problems = [Problem(p.path, p.message.replace("recipe schema", "study file schema"), p.hint)
+                    for p in problems_from_validation(error)]
+        raise StudyError(problems, str(path)) from None
     problems: list[Problem] = []
     variants = [_variant(path, spec, name, v, list(sets), problems) for name, v in spec.variants.items()]
     if problems:

@@ -1,0 +1,26 @@
+# Paper Table I on the synthetic data set: what each part of PyFu adds over the lidar backbone.
+# Every row trains its fusion stage from the same lidar and camera stages of its seed (reused from
+# the study's stage store). Generate the data first (the demo's set):
+#   pyfu data synth --out data/synthetic --scans 60 --beams 32 --columns 512 --image-size 96x320
+name: table1_synthetic
+description: "Table I: lidar only, late fusion, PFB with 1xIRB / 2xIRB / BRB+BB, PFB+PFH (BRB+BB)."
+base: ../recipes/demo_cpu.yaml
+seeds: [0, 1, 2]
+set: {data.root: data/synthetic}
+variants:
+  lidar only: {recipe: ../recipes/demo_lidar_only.yaml}
+  LF: {recipe: ../recipes/demo_late_fusion.yaml}
+  PFB 1xIRB:
+    recipe: ../recipes/demo_pfb.yaml
+    set:
+      "model.fusion.levels[0].block": {name: irb, params: {repeats: 1}}
+      "model.fusion.levels[1].block": {name: irb, params: {repeats: 1}}
+      "model.fusion.levels[2].block": {name: irb, params: {repeats: 1}}
+  PFB 2xIRB:
+    recipe: ../recipes/demo_pfb.yaml
+    set:
+      "model.fusion.levels[0].block": {name: irb, params: {repeats: 2}}
+      "model.fusion.levels[1].block": {name: irb, params: {repeats: 2}}
+      "model.fusion.levels[2].block": {name: irb, params: {repeats: 2}}
+  PFB BRB+BB: {recipe: ../recipes/demo_pfb.yaml}
+  PFB+PFH BRB+BB: {}   # the base: demo_cpu.yaml
