@@ -25,9 +25,11 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ..errors import PyfuError
 from ..recipe.schema import Recipe
-from .checkpoint import (FILENAME, CheckpointError, capture_rng, load_checkpoint, load_model_state, model_state,
-                         resolve_checkpoint_path, restore_rng, save_checkpoint)
+from .checkpoint import (CheckpointError, capture_rng, load_checkpoint, load_model_state, model_state, restore_rng,
+                         save_checkpoint)
 from .config import StageConfig
+from .fingerprint import StageFingerprint, format_diff
+from .layout import StagePlace, stage_place
 from .distributed import DistContext, barrier, broadcast_state, check_identical, gather_objects, init_distributed, shutdown
 from .freeze import apply_freeze, checkpoint_digests, float_checksum, module_digests, set_train_mode, trainable_parameters
 from .losses import cached_class_weights, weighted_cross_entropy
@@ -49,6 +51,10 @@ class RanksDiverged(PyfuError):
     """Parameters differ between ranks at the end of a stage."""
 
 
+class ResumeRefused(PyfuError):
+    """A stage's checkpoint was written for a different fingerprint than the recipe's now."""
+
+
 @dataclass
 class StageResult:
     """What a stage run produced."""
@@ -64,6 +70,8 @@ class StageResult:
     frozen_s_per_step: float = 0.0
     trainable_s_per_step: float = 0.0
     skipped: bool = False
+    reused: bool = False  # a finished stage of the same fingerprint in the stage store, not retrained
+    fingerprint: StageFingerprint | None = None
 
 
 @dataclass
@@ -312,14 +320,18 @@ class _RunState:
 class StageRunner:
     """Runs one stage of a recipe (see :func:`train`)."""
 
-    def __init__(self, recipe: Recipe, index: int, out_dir: Path, ctx: DistContext, *, resume: bool,
-                 stop_after: int | None, model_factory: ModelFactory, data: DataHooks) -> None:
+    def __init__(self, recipe: Recipe, place: StagePlace, out_dir: Path, ctx: DistContext, *, resume: bool,
+                 stop_after: int | None, model_factory: ModelFactory, data: DataHooks,
+                 in_store: bool = False) -> None:
         self.recipe = recipe
-        self.index = index
-        self.config: StageConfig = recipe.train.stages[index]
+        self.index = place.index
+        self.config: StageConfig = recipe.train.stages[place.index]
         self.out_dir = out_dir
-        self.dir = out_dir / self.config.name
-        self.ckpt_path = self.dir / FILENAME
+        self.place = place
+        self.fingerprint = place.fingerprint
+        self.in_store = in_store
+        self.dir = place.directory
+        self.ckpt_path = place.checkpoint
         self.ctx = ctx
         self.resume = resume
         self.stop_after = stop_after
@@ -331,12 +343,7 @@ class StageRunner:
     # -- hand-over ------------------------------------------------------------------------------
 
     def _source(self) -> Path | None:
-        if self.config.init_from:
-            return resolve_checkpoint_path(self.config.init_from)
-        if self.index == 0:
-            return None
-        previous = self.recipe.train.stages[self.index - 1].name
-        return self.out_dir / previous / FILENAME
+        return self.place.source
 
     def _hand_over(self, model: nn.Module, stage: Stage) -> tuple[list[str], dict[str, str], str]:
         """Load the previous stage's checkpoint strictly; returns inherited modules, their digests, source."""
@@ -386,7 +393,7 @@ class StageRunner:
         stopped, meter = self._train(state)
         result = StageResult(self.config.name, self.dir, self.ckpt_path, False, state.iteration, state.max_iterations,
                              samples_per_s=meter.samples_per_s, frozen_s_per_step=meter.frozen_s_per_step,
-                             trainable_s_per_step=meter.trainable_s_per_step)
+                             trainable_s_per_step=meter.trainable_s_per_step, fingerprint=self.fingerprint)
         if stopped and state.iteration < state.max_iterations:
             self._checkpoint(state, False)
             self.log.write("stopped", iteration=state.iteration, reason=f"stop_after={self.stop_after}")
@@ -396,16 +403,35 @@ class StageRunner:
     # -- resume / skip --------------------------------------------------------------------------
 
     def _load_resume(self) -> dict[str, Any] | None:
-        """The stage's own checkpoint when resuming and there is one."""
-        if self.resume and self.ckpt_path.is_file():
-            return load_checkpoint(self.ckpt_path)
-        return None
+        """The stage's own checkpoint when resuming (always in the stage store) and there is one;
+        refused when it was written for another fingerprint."""
+        if not ((self.resume or self.in_store) and self.ckpt_path.is_file()):
+            return None
+        payload = load_checkpoint(self.ckpt_path)
+        self._check_fingerprint(payload)
+        return payload
+
+    def _check_fingerprint(self, payload: dict[str, Any]) -> None:
+        recorded = payload.get("fingerprint")
+        if not isinstance(recorded, dict):
+            raise ResumeRefused(f"cannot resume stage {self.config.name!r} from {self.ckpt_path}: it records no stage "
+                                "fingerprint (written by an older pyfu), so it cannot be checked against the recipe; "
+                                "train into a new --out folder")
+        old = StageFingerprint.from_payload(recorded)
+        if old.digest != self.fingerprint.digest:
+            raise ResumeRefused(
+                f"cannot resume stage {self.config.name!r} from {self.ckpt_path}: the recipe changed what determines "
+                f"the stage's result (fingerprint {old.digest} -> {self.fingerprint.digest}); changed, checkpoint -> "
+                f"recipe:\n{format_diff(old.diff(self.fingerprint))}\n"
+                "undo these changes to resume, or train into a new --out folder")
 
     def _skip_complete(self, payload: dict[str, Any]) -> StageResult:
         if self.ctx.is_main:
-            print(f"[{self.config.name}] already complete in {self.ckpt_path}; skipping", file=sys.stderr)
+            what = "reusing it" if self.in_store else "skipping"
+            print(f"[{self.config.name}] already complete in {self.ckpt_path}; {what}", file=sys.stderr)
         return StageResult(self.config.name, self.dir, self.ckpt_path, True, int(payload["iteration"]),
-                           int(payload["max_iterations"]), dict(payload.get("valid", {})), skipped=True)
+                           int(payload["max_iterations"]), dict(payload.get("valid", {})), skipped=True,
+                           reused=self.in_store, fingerprint=self.fingerprint)
 
     def _prepare_directory(self, *, fresh: bool) -> None:
         """A fresh run starts with an empty metrics log; all ranks wait for rank 0."""
@@ -544,6 +570,7 @@ class StageRunner:
             "rng": rng_states, "valid": state.valid,
             "handover": {"modules": state.inherited, "digests": state.reference, "initial": state.initial,
                          "source": state.source},
+            "fingerprint": self.fingerprint.to_payload(),
             "torch_version": str(torch.__version__), **recipe_payload(self.recipe), **plugin_metadata(),
             **(extra or {}),
         }
@@ -758,11 +785,14 @@ def select_stages(recipe: Recipe, names: Sequence[str] | None) -> list[int]:
 
 def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool = False, out_dir: str | Path | None = None,
           stop_after: int | None = None, model_factory: ModelFactory | None = None,
-          data: DataHooks | None = None) -> list[StageResult]:
+          data: DataHooks | None = None, stage_store: str | Path | None = None) -> list[StageResult]:
     """Run the recipe's stages (or the named subset, in recipe order) and return their results.
 
-    ``resume`` continues each unfinished stage from its checkpoint and skips finished ones;
+    ``resume`` continues each unfinished stage from its checkpoint and skips finished ones, and
+    refuses a checkpoint written for another stage fingerprint (:mod:`.fingerprint`);
     ``stop_after`` stops (with a checkpoint) after that many iterations of this invocation.
+    ``stage_store``: each stage's folder is ``stage_store/<fingerprint>/`` instead of
+    ``out_dir/<stage>/``; a finished one there is reused (``reused=True``), an unfinished one resumed.
     Under ``torchrun`` every rank calls this; rank 0 alone writes logs and checkpoints.
     """
     indices = select_stages(recipe, stages)
@@ -772,12 +802,15 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
         if recipe.train.threads:
             torch.set_num_threads(recipe.train.threads)
         out = Path(out_dir or recipe.train.out_dir)
+        store = Path(stage_store) if stage_store is not None else None
         model_factory = model_factory or default_model_factory
         data = data or DataHooks.default()
+        # (issue 8's preflight(...) of the recipe and its inputs goes here, before the first stage)
         results = []
         for index in indices:
-            runner = StageRunner(recipe, index, out, ctx, resume=resume, stop_after=stop_after,
-                                 model_factory=model_factory, data=data)
+            place = stage_place(recipe, index, out, store, ctx.device.type)
+            runner = StageRunner(recipe, place, store or out, ctx, resume=resume, stop_after=stop_after,
+                                 model_factory=model_factory, data=data, in_store=store is not None)
             result = runner.run()
             results.append(result)
             if not result.complete:
