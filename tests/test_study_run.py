@@ -10,13 +10,10 @@ import pytest
 
 from pyfu_registry.cli.main import main
 from pyfu_registry.study import load_study
-from pyfu_registry.study.runner import StudyRunner, run_study, store_supported
+from pyfu_registry.study.runner import StudyRunner, run_study
 from train_fixtures import tiny_root  # noqa: F401  (fixture)
 
 from study_fixtures import write_tiny_study
-
-needs_store = pytest.mark.skipif(not store_supported(), reason="the training engine has no stage store yet")
-
 
 @pytest.fixture(scope="session")
 def tiny_study_run(tiny_root, tmp_path_factory):  # noqa: F811
@@ -58,7 +55,6 @@ def test_miou_is_the_evaluation_of_the_last_stage(tiny_study_run):
     assert report["fused"]["points"]["miou"] == pytest.approx(run["miou"])
 
 
-@needs_store
 def test_rows_of_a_seed_share_the_lidar_and_camera_stages(tiny_study_run):
     _, out, record = tiny_study_run
     trained = Counter((r["seed"], s["name"]) for r in record["runs"] for s in r["stages"] if not s["reused"])
@@ -112,9 +108,9 @@ def test_interrupted_study_continues_without_retraining(tiny_root, tmp_path, mon
     assert any("lidar only seed 0" in line and "kept" in line for line in lines)
     assert record.complete and [r.variant for r in record.runs] == ["lidar only", "PyFu"]
     assert record.runs[0].to_payload() == first["runs"][0]  # the finished run is kept as it was
-    if store_supported():  # the PyFu run's lidar stage is the lidar-only run's
-        assert record.runs[1].stages[0].reused and \
-            record.runs[1].stages[0].fingerprint == record.runs[0].stages[0].fingerprint
+    # the PyFu run's lidar stage is the lidar-only run's, from the store
+    assert record.runs[1].stages[0].reused and not record.runs[1].stages[1].reused
+    assert record.runs[1].stages[0].fingerprint == record.runs[0].stages[0].fingerprint
 
     calls.clear()
     run_study(study, out, announce=lambda _: None)

@@ -53,7 +53,7 @@ class StudyRecord:
     study_file: str
     seeds: list[int]
     variants: list[str]
-    stage_store: str | None
+    stage_store: str
     runs: list[RunRecord] = field(default_factory=list)
     complete: bool = False
 

@@ -1,16 +1,15 @@
 """Run a study: every (seed, variant) trains its recipe's stages, then the validation split is
 evaluated; ``study.json`` is rewritten after each run, so an interrupted study continues.
 
-Stages come from the study's stage store (``OUT/stages/<fingerprint>/``) when the training
-engine offers one (``train(..., stage_store=...)``): every row of a table then shares the
-lidar and camera stages of its seed, and only the fusion stages differ. Without a store, each
-run trains all its stages into ``OUT/runs/<variant>/seed-<seed>-<recipe>``.
+Stages live in the study's stage store, ``OUT/stages/<fingerprint>/`` (the training engine's
+``stage_store``): a stage whose fingerprint is finished there is reused, so the rows of a table
+share the lidar and camera stages of their seed and only the fusion stages differ; an
+unfinished one resumes from its last checkpoint.
 """
 
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import re
 import sys
@@ -18,7 +17,6 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from ..recipe.schema import Recipe
 from .records import RunRecord, StageRecord, StudyRecord, read_runs, write_text_atomic
@@ -46,13 +44,6 @@ def slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9+._-]+", "_", name).strip("_") or "variant"
 
 
-def store_supported() -> bool:
-    """Whether the training engine reuses stages from a fingerprint-keyed store."""
-    from ..train.engine import train
-
-    return "stage_store" in inspect.signature(train).parameters
-
-
 @dataclass
 class StudyRunner:
     """Runs the study's missing runs into ``out`` and writes ``study.json``, ``table.md``, ``study.png``."""
@@ -60,35 +51,29 @@ class StudyRunner:
     study: Study
     out: Path
     announce: Say = say
-    use_store: bool | None = None  # None: whenever the engine offers a store
 
     def __post_init__(self) -> None:
-        if self.use_store is None:
-            self.use_store = store_supported()
-        self.store = self.out / "stages" if self.use_store else None
+        self.store = self.out / "stages"
         self.json_path = self.out / "study.json"
 
     def run(self) -> StudyRecord:
         """Every (seed, variant) not yet finished, in seed order; returns the study's record."""
         study = self.study
         record = StudyRecord(study.name, str(study.path), list(study.seeds), [v.name for v in study.variants],
-                             None if self.store is None else str(self.store), read_runs(self.json_path))
-        if self.store is None:
-            self.announce("the training engine has no stage store: every run trains all its stages")
+                             str(self.store), read_runs(self.json_path))
         total = len(study.seeds) * len(study.variants)
         done = 0
         t_study = time.perf_counter()
         for seed in study.seeds:
             for variant in study.variants:
                 done += 1
-                recipe = variant.recipe(seed, self._run_dir(variant, seed, None))
+                recipe = variant.recipe(seed, self._run_dir(variant, seed))
                 sha = recipe_sha256(recipe)
                 finished = record.finished(variant.name, seed, sha)
                 if finished is not None:
                     self.announce(f"{done}/{total} {variant.name} seed {seed}: mIoU {100 * finished.miou:.1f} "
                                   "(finished earlier, kept)")
                     continue
-                recipe = variant.recipe(seed, self._run_dir(variant, seed, sha))
                 run = self._run(variant, seed, recipe, sha)
                 record.replace(run)
                 record.write(self.json_path)
@@ -102,9 +87,9 @@ class StudyRunner:
         plot_study(study.name, self._rows(record), record.runs, list(study.seeds), self.out / "study.png")
         return record
 
-    def _run_dir(self, variant: Variant, seed: int, sha: str | None) -> Path:
-        """Where a run's recipe trains (its stage folders, without a store)."""
-        return self.out / "runs" / slug(variant.name) / (f"seed-{seed}" + (f"-{sha[:10]}" if sha else ""))
+    def _run_dir(self, variant: Variant, seed: int) -> Path:
+        """The run's ``train.out_dir`` (its stages live in the store; the recipe names this folder)."""
+        return self.out / "runs" / slug(variant.name) / f"seed-{seed}"
 
     def _run(self, variant: Variant, seed: int, recipe: Recipe, sha: str) -> RunRecord:
         """Train (or reuse) the stages of one run, evaluate its last stage, and record it."""
@@ -113,12 +98,8 @@ class StudyRunner:
 
         self.announce(f"{variant.name} seed {seed}: stages {', '.join(s.name for s in recipe.train.stages)}")
         t0 = time.perf_counter()
-        kwargs: dict[str, Any] = {"resume": True}
-        if self.store is not None:
-            kwargs["stage_store"] = self.store
-        results = train(recipe, **kwargs)
-        stages = [StageRecord(r.name, str(getattr(r, "fingerprint", "") or (r.directory.name if self.store else "")),
-                              bool(getattr(r, "reused", False) or r.skipped), str(r.checkpoint)) for r in results]
+        results = train(recipe, stage_store=self.store)
+        stages = [StageRecord(r.name, r.fingerprint.digest, r.reused, str(r.checkpoint)) for r in results]
         report = evaluate(recipe, str(results[-1].checkpoint))
         source = "fused" if report["fused"] else "lidar"
         points = report[source]["points"]
@@ -136,6 +117,6 @@ class StudyRunner:
         return path
 
 
-def run_study(study: Study, out: str | Path, *, announce: Say = say, use_store: bool | None = None) -> StudyRecord:
+def run_study(study: Study, out: str | Path, *, announce: Say = say) -> StudyRecord:
     """Run ``study`` into ``out`` (see :class:`StudyRunner`)."""
-    return StudyRunner(study, Path(out), announce, use_store).run()
+    return StudyRunner(study, Path(out), announce).run()
