@@ -5,7 +5,10 @@
 3. train the late-fusion-only variant's fusion stage (``recipes/demo_late_fusion.yaml``) from the
    *same* pretrained backbones (the PyFu run's camera-stage checkpoint);
 4. evaluate both on the validation sequence and compare with the lidar backbone alone (the
-   fallback logits of the same model), write pictures, curves and a results table.
+   fallback logits of the same model): mIoU, the fused - lidar-only gap, per-class IoU of the
+   classes only the camera separates, and training vs validation mIoU (is it overfitting?);
+5. write prediction label files, titled comparison pictures with a class legend, curves and a
+   results table.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import PyfuError
+from .study.schema import CAMERA_CLASSES
 
 #: Variants the demo compares: key -> (label, recipe file). ``pyfu`` trains all three stages; the
 #: others train their fusion stage only, from the PyFu run's camera-stage checkpoint.
@@ -34,7 +38,12 @@ class DemoConfig:
     """What the demo does; the defaults take a few minutes on two CPU cores."""
 
     out: Path = Path("outputs/demo")
-    scans: int = 60
+    # Three training streets instead of one, frames 2 m apart instead of 1 m: 60 scans of one street
+    # overfitted (training loss 0.18, validation mIoU flat); more varied scans generalise better.
+    scans: int = 45  # per sequence
+    train_sequences: tuple[str, ...] = ("00", "01", "02")
+    valid_sequences: tuple[str, ...] = ("08",)
+    step_m: float = 2.0
     beams: int = 32
     columns: int = 512
     image_hw: tuple[int, int] = (96, 320)
@@ -69,10 +78,12 @@ def make_data(config: DemoConfig) -> Path:
     from .data.synthetic import ScannerConfig, SynthConfig, read_stats, write_dataset
 
     root = config.out / "data"
-    synth = SynthConfig(sequences=("00", "08"), scans=config.scans, seed=config.seed,
+    sequences = (*config.train_sequences, *config.valid_sequences)
+    synth = SynthConfig(sequences=sequences, scans=config.scans, seed=config.seed, step_m=config.step_m,
                         scanner=ScannerConfig(beams=config.beams, columns=config.columns), image_hw=config.image_hw)
     stats = read_stats(root) if root.is_dir() else None
-    wanted = {"sequences": ["00", "08"], "scans": config.scans, "seed": config.seed, "image_hw": list(config.image_hw)}
+    wanted = {"sequences": list(sequences), "scans": config.scans, "seed": config.seed, "step_m": config.step_m,
+              "image_hw": list(config.image_hw)}
     if stats and all(stats.get("generator", {}).get(k) == v for k, v in wanted.items()) and \
             stats["generator"]["scanner"]["beams"] == config.beams and \
             stats["generator"]["scanner"]["columns"] == config.columns:
@@ -82,14 +93,16 @@ def make_data(config: DemoConfig) -> Path:
         shutil.rmtree(root)
     t0 = time.perf_counter()
     write_dataset(root, synth, workers=2)
-    _say(f"generated {2 * config.scans} scans ({config.beams}x{config.columns}, image "
-         f"{config.image_hw[0]}x{config.image_hw[1]}) in {time.perf_counter() - t0:.0f} s -> {root}")
+    _say(f"generated {len(sequences) * config.scans} scans ({config.beams}x{config.columns}, image "
+         f"{config.image_hw[0]}x{config.image_hw[1]}, sequences {', '.join(sequences)}) in "
+         f"{time.perf_counter() - t0:.0f} s -> {root}")
     return root
 
 
 def _overrides(config: DemoConfig, root: Path, run_dir: Path, recipe_stages: list[str]) -> list[str]:
     """``--set`` values that point a demo recipe at the demo's data, folder and iteration counts."""
-    values = [f"data.root={root}", f"train.out_dir={run_dir}", f"train.precision={config.precision}",
+    values = [f"data.root={root}", f"data.train_sequences={list(config.train_sequences)}",
+              f"data.valid_sequences={list(config.valid_sequences)}", f"train.out_dir={run_dir}", f"train.precision={config.precision}",
               f"train.progress={'true' if config.progress else 'false'}", "train.log_every=10"]
     for index, name in enumerate(recipe_stages):
         if name in config.iterations:
@@ -102,6 +115,7 @@ def _overrides(config: DemoConfig, root: Path, run_dir: Path, recipe_stages: lis
 
 def run_demo(config: DemoConfig) -> dict[str, Any]:
     """Run the whole demo; returns (and writes to ``OUT/results.json``) the comparison."""
+    from .demo_pictures import write_comparisons
     from .evaluate import evaluate
     from .predict import predict
     from .recipe import load_recipe
@@ -142,10 +156,16 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         t0 = time.perf_counter()
         reports[variant] = evaluate(recipe, str(run_dir / "fusion"))
         timings[f"eval {variant}"] = time.perf_counter() - t0
-        if variant == "pyfu" and config.pictures:
+        if variant == "pyfu":
             t0 = time.perf_counter()
-            predict(recipe, str(run_dir / "fusion"), config.out / "predictions", pictures=True,
-                    max_pictures=config.pictures)
+            # As many training scans as the validation split has: enough to see over- or underfitting.
+            batches = -(-reports["pyfu"]["scans"] // 4)
+            train_report = evaluate(recipe, str(run_dir / "fusion"), split="train", max_batches=batches)
+            timings["eval pyfu (training scans)"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            predict(recipe, str(run_dir / "fusion"), config.out / "predictions")
+            if config.pictures:
+                write_comparisons(recipe, str(run_dir / "fusion"), config.out / "pictures", count=config.pictures)
             timings["predict pyfu"] = time.perf_counter() - t0
 
     rows = [("lidar only (lidar backbone)", reports["pyfu"]["lidar"])]
@@ -156,23 +176,30 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         table.append({"variant": label,
                       "miou_points": part["points"]["miou"], "miou_points_present": part["points"]["miou_present"],
                       "miou_range_view": part["range_view"]["miou"],
-                      "miou_range_view_present": part["range_view"]["miou_present"]})
+                      "miou_range_view_present": part["range_view"]["miou_present"],
+                      "per_class_points": {c: part["points"]["per_class"][c] for c in CAMERA_CLASSES}})
+    fitting = {"lidar only (lidar backbone)": _fit(train_report["lidar"], reports["pyfu"]["lidar"]),
+               VARIANTS["pyfu"][0]: _fit(train_report["fused"], reports["pyfu"]["fused"])}
     timings["total"] = time.perf_counter() - t_start
     pictures = config.out / "pictures"
     pictures.mkdir(exist_ok=True)
     for variant in variants:
         for stage_dir in sorted((config.out / "runs" / variant).glob("*/curves.png")):
             shutil.copyfile(stage_dir, pictures / f"curves_{variant}_{stage_dir.parent.name}.png")
-    if (config.out / "predictions" / "pictures").is_dir():
-        for png in sorted((config.out / "predictions" / "pictures").glob("*.png")):
-            shutil.copyfile(png, pictures / png.name)
-    summary = {"table": table, "present_classes": reports["pyfu"]["lidar"]["points"]["present_classes"],
+    summary = {"table": table, "fit": fitting, "train_scans_evaluated": train_report["scans"],
+               "gap_points": table[-1]["miou_points"] - table[0]["miou_points"], "present_classes": reports["pyfu"]["lidar"]["points"]["present_classes"],
                "timings_s": {k: round(v, 1) for k, v in timings.items()}, "samples_per_s": samples_per_s,
                "iterations": config.iterations, "batch_size": config.batch_size, "precision": config.precision,
-               "scans_per_sequence": config.scans, "reports": reports}
+               "scans_per_sequence": config.scans, "train_sequences": list(config.train_sequences),
+               "valid_sequences": list(config.valid_sequences), "reports": reports}
     (config.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
     (config.out / "results.md").write_text(format_table(summary) + "\n")
     return summary
+
+
+def _fit(train_part: dict[str, Any], valid_part: dict[str, Any]) -> dict[str, float]:
+    """Point mIoU (overlap FoV) on training vs validation scans: a large gap means overfitting."""
+    return {"train": train_part["points"]["miou"], "valid": valid_part["points"]["miou"]}
 
 
 def format_table(summary: dict[str, Any]) -> str:
@@ -188,5 +215,17 @@ def format_table(summary: dict[str, Any]) -> str:
     lines.append("mIoU: dev-kit definition over all 19 classes (absent classes count 0); 'present cls': mean over the "
                  f"{len(summary['present_classes'])} classes present in the ground truth "
                  f"({', '.join(summary['present_classes'])}).")
+    lines.append(f"fused - lidar only: {100 * summary['gap_points']:+.1f} mIoU points (points, overlap FoV)")
+    lines.append("")
+    lines.append("IoU (%) of the classes only the camera separates (points, overlap FoV):")
+    lines.append(f"{'variant':30}" + "".join(f"{c:>14}" for c in CAMERA_CLASSES))
+    for row in summary["table"]:
+        lines.append(f"{row['variant']:30}" + "".join(f"{100 * row['per_class_points'][c]:14.1f}" for c in CAMERA_CLASSES))
+    lines.append("")
+    lines.append(f"training vs validation mIoU (%) (points, overlap FoV; {summary['train_scans_evaluated']} training "
+                 "scans):")
+    for name, fit in summary["fit"].items():
+        lines.append(f"{name:30} train {100 * fit['train']:5.1f}   valid {100 * fit['valid']:5.1f}")
+    lines.append("")
     lines.append("time (s): " + ", ".join(f"{k} {v}" for k, v in summary["timings_s"].items()))
     return "\n".join(lines)

@@ -18,7 +18,10 @@ def test_demo_runs_end_to_end(tmp_path, capsys):
     assert all(0.0 <= row["miou_points"] <= 1.0 for row in summary["table"])
     assert (out / "results.md").read_text().startswith("mIoU (%)")
     assert json.loads((out / "results.json").read_text())["timings_s"]["total"] > 0
-    assert list((out / "pictures").glob("*_camera.png")) and list((out / "pictures").glob("curves_pyfu_*.png"))
+    assert list((out / "pictures").glob("scan_08_*.png")) and list((out / "pictures").glob("curves_pyfu_*.png"))
+    assert set(summary["fit"]) == {"lidar only (lidar backbone)", "PyFu (PFB + PFH)"}
+    assert "other-vehicle" in summary["table"][0]["per_class_points"]
+    assert "training vs validation mIoU" in (out / "results.md").read_text()
     assert list((out / "predictions" / "sequences" / "08" / "predictions").glob("*.label"))
     # The late-fusion variant started from the PyFu run's camera-stage checkpoint.
     start = [json.loads(line) for line in (out / "runs" / "late_fusion" / "fusion" / "metrics.jsonl").open()][0]
