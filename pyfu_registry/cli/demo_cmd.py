@@ -28,10 +28,12 @@ def _iterations(text: str) -> dict[str, int]:
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "demo", help="end-to-end CPU demo: data, three training stages, lidar-only vs late fusion vs PyFu",
-        description="Generates the synthetic data set, trains lidar -> camera -> fusion (PyFu) and the late-fusion "
-        "variant's fusion stage from the same backbones, evaluates, and prints a mIoU table. A few minutes on CPU.")
+        description="Generates the synthetic data set (training streets 00, 01, 02; validation 08), trains lidar -> "
+        "camera -> fusion (PyFu) and the late-fusion variant's fusion stage from the same backbones, evaluates, and "
+        "prints a mIoU table with the fused - lidar-only gap, the per-class IoU of the classes only the camera "
+        "separates, and training vs validation mIoU; writes titled pictures with a class legend. A few minutes on CPU.")
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: outputs/demo)")
-    parser.add_argument("--scans", type=int, default=60, help="scans per sequence (default: 60)")
+    parser.add_argument("--scans", type=int, default=45, help="scans per sequence, four sequences (default: 45)")
     parser.add_argument("--iterations", type=_iterations, metavar="N|stage=N,...",
                         help="training iterations (default: lidar=400,camera=200,fusion=300)")
     parser.add_argument("--batch-size", type=int, default=8)
