@@ -135,7 +135,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         recipe = load_recipe(recipes / recipe_file, overrides)
         _say(f"training {label}: stages {', '.join(stages)}")
         t0 = time.perf_counter()
-        results = train(recipe, stages=stages, resume=config.resume)
+        results = train(recipe, stages=stages, resume=config.resume, overwrite=not config.resume)
         timings[f"train {variant}"] = time.perf_counter() - t0
         for result in results:
             samples_per_s[f"{variant}/{result.name}"] = round(result.samples_per_s, 2)

@@ -13,113 +13,25 @@ Reported in one run (SemanticKITTI dev-kit definitions, one confusion matrix ove
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
-import torch
-from torch import nn
-from torch.utils.data import DataLoader
-
 from .errors import PyfuError
+from .inference import (LoadedModel, ScanPrediction, evaluation_loader, inference_precision, load_trained_model,
+                        point_in_crop, predict_scans, projected_range)
 from .recipe.schema import Recipe
-from .specs import Crop
-from .train.checkpoint import load_checkpoint, load_model_state
 from .train.distributed import resolve_device
-from .train.engine import DataHooks, autocast, class_names, default_model_factory
+from .train.engine import DataSource, class_names, default_model_factory
+
+__all__ = ["LoadedModel", "ScanPrediction", "evaluate", "evaluation_loader", "format_report", "load_trained_model",
+           "point_in_crop", "predict_scans", "projected_range"]
 
 
-def projected_range(unproj_range: torch.Tensor, px: torch.Tensor, py: torch.Tensor, hw: tuple[int, int]) -> torch.Tensor:
-    """Range image (``H x W``) of one scan from its points: the closest point's range per pixel
-    (the projection's rule), ``-1`` where no point lands — what kNN refinement expects."""
-    height, width = hw
-    flat = py.long() * width + px.long()
-    out = torch.full((height * width,), float("inf"), dtype=torch.float32, device=unproj_range.device)
-    out.scatter_reduce_(0, flat, unproj_range.float(), reduce="amin", include_self=True)
-    out[torch.isinf(out)] = -1.0
-    return out.view(height, width)
-
-
-@dataclass
-class LoadedModel:
-    """A model with a checkpoint loaded, and which parts the checkpoint provided."""
-
-    model: nn.Module
-    modules: list[str]
-    fused_available: bool
-    checkpoint: str
-    stage: str
-
-
-def load_trained_model(recipe: Recipe, checkpoint: str, device: torch.device,
-                       model_factory=default_model_factory) -> LoadedModel:
-    """Build the recipe's model and load ``checkpoint`` (every checkpoint key must fit; parts the
-    checkpoint lacks — e.g. the fusion network of a lidar-stage checkpoint — are reported)."""
-    payload = load_checkpoint(checkpoint)
-    model = model_factory(recipe)
-    info = load_model_state(model, payload["model"], required=("lidar_backbone",), strict=True,
-                            source=f"checkpoint {checkpoint}")
-    loaded = set(info["modules"])
-    fused = (getattr(model, "fusion_network", None) is not None and {"fusion_network", "camera_backbone"} <= loaded)
-    return LoadedModel(model.to(device).eval(), sorted(loaded), fused, str(checkpoint), str(payload.get("stage", "")))
-
-
-@dataclass
-class ScanPrediction:
-    """Per-scan inference result (CPU tensors)."""
-
-    meta: dict
-    lidar_rv: torch.Tensor            # H x W training ids from the lidar logits
-    fused_rv: torch.Tensor | None     # H x W: fused ids in the crop, lidar fallback elsewhere
-    lidar_points: torch.Tensor        # N: kNN-refined lidar labels
-    fused_points: torch.Tensor | None  # N: kNN-refined fused labels (None without fusion)
-    in_overlap: torch.Tensor          # N bool: point in the camera FoV and its pixel in the crop
-    batch_index: int
-    batch: dict
-
-
-def point_in_crop(px: torch.Tensor, py: torch.Tensor, crop: Crop) -> torch.Tensor:
-    return ((px >= crop.left) & (px < crop.left + crop.width) & (py >= crop.top) & (py < crop.top + crop.height))
-
-
-@torch.no_grad()
-def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_classes: int, *, device: torch.device,
-                  precision: str = "fp32", use_camera: bool = True, knn: bool = True,
-                  max_batches: int | None = None) -> Iterator[ScanPrediction]:
-    """Run the model over ``loader`` and yield one :class:`ScanPrediction` per scan."""
-    from .postprocess import knn_refine
-
-    model = loaded.model
-    fuse = loaded.fused_available and use_camera
-    for index, batch in enumerate(loader):
-        if max_batches is not None and index >= max_batches:
-            break
-        tensors = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        with autocast(precision, device):
-            if fuse and "camera_image" in tensors:
-                out = model(tensors["range_image"], tensors["camera_image"], tensors["mapping"])
-            else:
-                out = model(tensors["range_image"])
-        lidar_rv = out.lidar_logits.float().argmax(1).cpu()
-        fused_rv = None
-        if out.logits is not None:
-            fused_rv = lidar_rv.clone()
-            fused_rv[:, crop.top:crop.top + crop.height, crop.left:crop.left + crop.width] = out.logits.float().argmax(1).cpu()
-        hw = tuple(lidar_rv.shape[-2:])
-        for b in range(lidar_rv.shape[0]):
-            n = int(batch["num_points"][b])
-            px, py = batch["proj_x"][b, :n], batch["proj_y"][b, :n]
-            ur = batch["unproj_range"][b, :n]
-            if knn:
-                rng = projected_range(ur, px, py, hw)
-                lidar_pts = knn_refine(rng, ur, lidar_rv[b], px, py, num_classes=num_classes)
-                fused_pts = None if fused_rv is None else knn_refine(rng, ur, fused_rv[b], px, py, num_classes=num_classes)
-            else:
-                lidar_pts = lidar_rv[b][py, px]
-                fused_pts = None if fused_rv is None else fused_rv[b][py, px]
-            in_overlap = batch["point_in_fov"][b, :n] & point_in_crop(px, py, crop)
-            yield ScanPrediction(batch["meta"][b], lidar_rv[b], None if fused_rv is None else fused_rv[b],
-                                 lidar_pts, fused_pts, in_overlap, b, batch)
+def evaluated_points(scan: ScanPrediction) -> tuple[Any, Any]:
+    """Ground-truth labels of the scan's points and which of them the fused/FoV figures count:
+    labelled points inside the camera field of view."""
+    n = scan.lidar_points.shape[0]
+    gt = scan.batch["point_labels"][scan.batch_index, :n]
+    return gt, scan.batch["point_in_fov"][scan.batch_index, :n] & (gt != 0)
 
 
 def _report(matrix, names: list[str]) -> dict[str, Any]:
@@ -133,23 +45,15 @@ def _report(matrix, names: list[str]) -> dict[str, Any]:
             "per_class": per_class, "points": matrix.num_points}
 
 
-def evaluation_loader(recipe: Recipe, split: str, purpose: str, data: DataHooks, batch_size: int) -> DataLoader:
-    dataset = data.build_dataset(recipe.data, split, purpose, None)
-    if len(dataset) == 0:
-        raise PyfuError(f"the {split} split of {recipe.data.root} has no scans")
-    return DataLoader(dataset, batch_size=batch_size, shuffle=False, collate_fn=data.collate,
-                      num_workers=recipe.data.num_workers)
-
-
 def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_size: int = 4, knn: bool = True,
-             max_batches: int | None = None, use_camera: bool = True, data: DataHooks | None = None,
+             max_batches: int | None = None, use_camera: bool = True, data: DataSource | None = None,
              model_factory=default_model_factory, device: str | None = None, precision: str | None = None) -> dict[str, Any]:
     """mIoU and per-class IoU of ``checkpoint`` on the recipe's ``split`` (see the module docstring)."""
     from .metrics import ConfusionMatrix
 
-    data = data or DataHooks.default()
+    data = data or DataSource.default()
     dev = resolve_device(device or recipe.train.device)
-    precision = precision or ("bf16" if recipe.train.precision == "bf16" else "fp32")
+    run_precision = inference_precision(precision or recipe.train.precision, dev)
     loaded = load_trained_model(recipe, checkpoint, dev, model_factory)
     crop = recipe.data.overlap.crop()
     k = recipe.model.num_classes
@@ -158,7 +62,7 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
     loader = evaluation_loader(recipe, split, "fusion" if has_camera else "lidar", data, batch_size)
     cm = {key: ConfusionMatrix(k) for key in ("fused_rv", "fused_pt", "lidar_rv", "lidar_pt", "lidar_all")}
     scans = 0
-    for scan in predict_scans(loaded, loader, crop, k, device=dev, precision=precision, use_camera=use_camera,
+    for scan in predict_scans(loaded, loader, crop, k, device=dev, precision=run_precision, use_camera=use_camera,
                               knn=knn, max_batches=max_batches):
         scans += 1
         labels_rv = scan.batch["range_labels"][scan.batch_index]
@@ -166,9 +70,7 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
         target_rv = labels_rv[window]
         keep = target_rv != 0
         cm["lidar_rv"].update(scan.lidar_rv[window][keep], target_rv[keep])
-        n = scan.lidar_points.shape[0]
-        gt = scan.batch["point_labels"][scan.batch_index, :n]
-        fov = scan.batch["point_in_fov"][scan.batch_index, :n] & (gt != 0)
+        gt, fov = evaluated_points(scan)
         cm["lidar_pt"].update(scan.lidar_points[fov], gt[fov])
         cm["lidar_all"].update(scan.lidar_points[gt != 0], gt[gt != 0])
         if scan.fused_rv is not None:

@@ -20,8 +20,9 @@ from .data._io import write_image_atomic, write_text_atomic
 from .recipe.schema import Recipe
 from .specs import Crop
 from .train.distributed import resolve_device
-from .train.engine import DataHooks, default_model_factory
-from .evaluate import ScanPrediction, evaluation_loader, load_trained_model, predict_scans
+from .inference import ScanPrediction, evaluation_loader, inference_precision, load_trained_model, predict_scans
+from .outputs import prepare_output_dir
+from .train.engine import DataSource, default_model_factory
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
@@ -84,18 +85,18 @@ def camera_picture(scan: ScanPrediction, labels: Any, crop: Crop) -> np.ndarray 
 
 def predict(recipe: Recipe, checkpoint: str, out_dir: str | Path, *, split: str = "valid", pictures: bool = False,
             use_camera: bool = True, max_pictures: int = 8, batch_size: int = 4, max_batches: int | None = None,
-            data: DataHooks | None = None, model_factory=default_model_factory, device: str | None = None) -> dict:
+            data: DataSource | None = None, model_factory=default_model_factory, device: str | None = None) -> dict:
     """Write prediction label files for every scan of ``split``; returns a summary (also written
     to ``OUT/predictions.json``)."""
-    data = data or DataHooks.default()
+    out = prepare_output_dir(out_dir)  # before any work: a file or read-only folder is one clear error
+    data = data or DataSource.default()
     dev = resolve_device(device or recipe.train.device)
-    precision = "bf16" if recipe.train.precision == "bf16" else "fp32"
+    precision = inference_precision(recipe.train.precision, dev)
     loaded = load_trained_model(recipe, checkpoint, dev, model_factory)
     crop = recipe.data.overlap.crop()
     labels = _label_config(recipe)
     has_camera = getattr(loaded.model, "camera_backbone", None) is not None and use_camera
     loader = evaluation_loader(recipe, split, "fusion" if has_camera else "lidar", data, batch_size)
-    out = Path(out_dir)
     counts = {"scans": 0, "points": 0, "fused": 0, "lidar_fallback": 0}
     written: list[str] = []
     for scan in predict_scans(loaded, loader, crop, recipe.model.num_classes, device=dev, precision=precision,

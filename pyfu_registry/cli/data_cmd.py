@@ -107,8 +107,11 @@ def run_synth(args: argparse.Namespace) -> int:
     from ..data.synthetic import ScannerConfig, SynthConfig, write_dataset
     from ..data.synthetic.writer import parse_sequences
 
+    from ..outputs import prepare_output_dir
+
     if args.scans < 1 or args.beams < 2 or args.columns < 8:
         raise DataError("need --scans >= 1, --beams >= 2 and --columns >= 8")
+    prepare_output_dir(args.out)
     config = SynthConfig(sequences=parse_sequences(args.sequences), scans=args.scans, seed=args.seed,
                          scanner=ScannerConfig(beams=args.beams, columns=args.columns), image_hw=args.image_size)
     total = len(config.sequences) * config.scans

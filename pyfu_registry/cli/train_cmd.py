@@ -13,10 +13,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "train", help="train the recipe's stages (lidar, camera, fusion)",
         description="Run the recipe's train.stages in order, each starting from the previous stage's "
-        "checkpoint. Distributed: torchrun --nproc_per_node=N -m pyfu_registry.cli train RECIPE.")
+        "checkpoint. Distributed: torchrun --nproc_per_node=N -m pyfu_registry.cli train RECIPE "
+        "(each stage's batch_size is per process: the effective batch is N times larger). "
+        "Ctrl-C or SIGTERM finishes the current step and writes a checkpoint (a second one exits at once); "
+        "continue with --resume.")
     add_recipe_arguments(parser)
     parser.add_argument("--stages", metavar="A,B", help="run only these stages (comma-separated, recipe order)")
-    parser.add_argument("--resume", action="store_true", help="continue unfinished stages from their checkpoints")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue unfinished stages from their checkpoints and skip finished ones; refused "
+                        "(exit 2, listing the changed recipe paths) when the recipe changed what determines a "
+                        "stage's result (its fingerprint)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the checkpoints of an earlier run in the output folder (without it a fresh "
+                        "run refuses a stage folder that holds a checkpoint); nothing is replaced before the "
+                        "stage's inputs were read")
     parser.add_argument("--out", metavar="DIR", help="output folder (overrides train.out_dir)")
     parser.add_argument("--stop-after", type=int, metavar="N",
                         help="stop after N iterations of this run, with a checkpoint (continue with --resume)")
@@ -31,12 +41,13 @@ def _train(args: argparse.Namespace) -> int:
         raise PyfuError("--stop-after must be a positive number of iterations")
     recipe = recipe_from_args(args)
     results = train(recipe, stages=parse_stage_list(args.stages), resume=args.resume, out_dir=args.out,
-                    stop_after=args.stop_after)
+                    stop_after=args.stop_after, overwrite=args.overwrite)
     if int(os.environ.get("RANK", "0")) != 0:
         return 0
     rows = [{"stage": r.name, "complete": r.complete, "skipped": r.skipped, "iterations": r.iterations,
              "max_iterations": r.max_iterations, "valid_miou": r.valid.get("miou"),
-             "samples_per_s": round(r.samples_per_s, 2), "checkpoint": str(r.checkpoint)} for r in results]
+             "samples_per_s": round(r.samples_per_s, 2), "checkpoint": str(r.checkpoint),
+             "fingerprint": r.fingerprint.digest if r.fingerprint else None} for r in results]
     if args.json:
         print_json(rows)
     else:

@@ -8,10 +8,12 @@ every rank (torch, CUDA, numpy, python — as tensors and lists), iteration and 
 
 from __future__ import annotations
 
+import errno
 import os
 import random
 import tempfile
 from collections.abc import Iterable, Mapping
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -57,18 +59,37 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     The payload must hold tensors and primitive containers only (checked first)."""
     check_plain(dict(payload))
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as error:
+        raise CheckpointError(f"cannot write checkpoint {path}: {_cause(error)}") from error
     try:
         with os.fdopen(fd, "wb") as handle:
             torch.save(dict(payload, format=FORMAT), handle)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
+    except (OSError, RuntimeError) as error:  # torch reports a failed write as RuntimeError (inline_container)
+        Path(tmp).unlink(missing_ok=True)
+        kept = "the previous checkpoint is unchanged" if path.is_file() else "no checkpoint was written"
+        raise CheckpointError(f"cannot write checkpoint {path}: {_cause(error)}; {kept}") from error
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def _cause(error: BaseException) -> str:
+    """An OS error as its message (a disk-full error inside torch's writer named as such)."""
+    for item in (error, error.__cause__, error.__context__):
+        if isinstance(item, OSError) and item.strerror:
+            return item.strerror
+    if "No space left" in str(error):
+        return os.strerror(errno.ENOSPC)
+    if "file write failed" in str(error):
+        return "the write failed (is the disk full?)"
+    return str(error).splitlines()[0] if str(error) else type(error).__name__
 
 
 def resolve_checkpoint_path(path: str | Path) -> Path:
@@ -109,6 +130,10 @@ def load_model_state(
     ``strict=False`` mismatching keys are skipped and reported. Returns what was loaded/skipped.
     """
     required = tuple(required)
+    not_tensors = [k for k, v in state.items() if not isinstance(v, torch.Tensor)]
+    if not_tensors:
+        raise CheckpointError(f"{source}: model entries that are not tensors: "
+                              + _names(f"{k} ({type(state[k]).__name__})" for k in not_tensors))
     own = model.state_dict()
     unexpected = [k for k in state if k not in own]
     shape = [k for k in state if k in own and tuple(state[k].shape) != tuple(own[k].shape)]
@@ -167,3 +192,61 @@ def restore_rng(state: Mapping[str, Any]) -> None:
     if "cuda" in state and torch.cuda.is_available():
         for device, cuda_state in enumerate(state["cuda"][: torch.cuda.device_count()]):
             torch.cuda.set_rng_state(cuda_state.to(torch.uint8), device)
+
+
+# --- the checkpoint record ---------------------------------------------------------------------
+
+@dataclass
+class CheckpointRecord:
+    """What a stage checkpoint holds, as typed fields (the payload keys are the field names)."""
+
+    stage: str
+    complete: bool
+    iteration: int
+    max_iterations: int
+    epoch: int
+    world_size: int
+    model: dict[str, torch.Tensor]
+    saved_modules: list[str]
+    optimizer: dict[str, Any]
+    schedule: dict[str, Any]
+    scaler: dict[str, Any]
+    rng: list[dict[str, Any]]
+    valid: dict[str, Any]
+    handover: dict[str, Any]
+    fingerprint: dict[str, Any]
+    recipe: dict[str, Any]
+    recipe_yaml: str
+    distributions: dict[str, str]
+    plugins: dict[str, str]
+    torch_version: str = str(torch.__version__)
+    rank_checksum: dict[str, Any] | None = None
+    frozen_check: dict[str, Any] | None = None
+
+    def to_payload(self) -> dict[str, Any]:
+        """Plain payload for :func:`save_checkpoint` (optional end-of-stage fields only when set)."""
+        payload = {f.name: getattr(self, f.name) for f in fields(self)}
+        return {k: v for k, v in payload.items() if v is not None or k not in ("rank_checksum", "frozen_check")}
+
+    @classmethod
+    def from_payload(cls, payload: Mapping[str, Any], source: str = "checkpoint") -> CheckpointRecord:
+        """The record of a loaded stage checkpoint; a :class:`CheckpointError` naming what is missing."""
+        names = [f.name for f in fields(cls)]
+        required = [f.name for f in fields(cls) if f.default is MISSING and f.default_factory is MISSING]
+        missing = [k for k in required if k not in payload]
+        if missing:
+            raise CheckpointError(f"{source} is not a stage checkpoint: it lacks {', '.join(missing)}")
+        return cls(**{k: payload[k] for k in names if k in payload})
+
+
+def stale_temporaries(folder: Path, name: str = FILENAME) -> list[Path]:
+    """Temporary files a killed :func:`save_checkpoint` left in ``folder``."""
+    return sorted(folder.glob(f".{name}.*.tmp")) if folder.is_dir() else []
+
+
+def check_finite(state: Mapping[str, torch.Tensor], source: str) -> None:
+    """Refuse a model state with NaN/inf values, naming the tensors."""
+    bad = [k for k, v in state.items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{source} holds non-finite weights (NaN or inf) in {len(bad)} tensor(s): {_names(bad)}")

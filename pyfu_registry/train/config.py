@@ -20,7 +20,8 @@ StageName = Literal["lidar", "camera", "fusion"]
 
 class OptimizerConfig(Section):
     """SGD (momentum) or Adam, with weight decay; learning rate decays by the poly schedule
-    ``lr_i = lr * (1 - i / i_max) ** poly_power`` per iteration."""
+    ``lr_i = lr * (1 - i / i_max) ** poly_power`` per iteration (the usual reading of the paper's
+    printed ``1 - (i / i_max) ** 0.9``)."""
 
     name: Literal["sgd", "adam"] = "sgd"
     lr: float = Field(0.07, gt=0)
@@ -32,9 +33,11 @@ class OptimizerConfig(Section):
 class StageConfig(Section):
     """One training stage: ``lidar``, ``camera`` or ``fusion``.
 
-    Give ``iterations`` or ``epochs`` (not both). ``flip``/``crop``/``blur``/``rotation_deg`` are
+    Give ``iterations`` or ``epochs`` (not both). ``batch_size`` is per process: under
+    ``torchrun --nproc_per_node=N`` the effective batch is N times larger. ``flip``/``crop``/``blur``/``rotation_deg`` are
     the training augmentations handed to the data set. ``train_camera`` (fusion only) leaves the
-    camera backbone trainable at ``camera_lr``. ``init_from`` names a checkpoint file (or stage
+    camera backbone trainable at ``camera_lr``; without a handed-over camera backbone it starts
+    from ``model.camera_backbone.checkpoint`` when the recipe gives one, else from scratch. ``init_from`` names a checkpoint file (or stage
     folder) to start from instead of the previous stage's; ``strict_load: false`` tolerates
     missing/unexpected keys in that hand-over.
     """

@@ -142,3 +142,12 @@ def check_identical(module: nn.Module, ctx: DistContext) -> dict[str, Any]:
     per_rank = gather_objects(ctx, [int(v) for v in local])
     return {"world_size": ctx.world_size, "identical": bool(torch.equal(low, high)),
             "checksum": [int(v) for v in local], "per_rank": per_rank}
+
+
+def any_rank(ctx: DistContext, flag: bool) -> bool:
+    """True on every rank when ``flag`` is True on any rank (no communication when not distributed)."""
+    if not ctx.enabled:
+        return flag
+    value = torch.tensor([1.0 if flag else 0.0], device=ctx.device)
+    dist.all_reduce(value, op=dist.ReduceOp.MAX)
+    return bool(value.item() > 0)

@@ -1,15 +1,15 @@
 """The staged training engine: runs a recipe's stages in order, each from the previous one's
 checkpoint, on CPU, one GPU or many through ``torchrun``.
 
-Per stage: strict hand-over of the previous checkpoint, freezing, optimizer (SGD/Adam) with the
-poly schedule per iteration, weighted cross entropy, mixed precision, DDP over the trainable part
-only, periodic atomic checkpoints (resumable), a JSON-lines metrics log, validation mIoU, a
-training-curve PNG, and at the end a cross-rank checksum and the frozen-module check.
+A stage run is set-up (:meth:`StageRunner.prepare`), a short loop of steps
+(:meth:`StageRunner.loop`, :meth:`StageRunner.step`) and callbacks (:mod:`.callbacks`) for
+logging, progress, validation, checkpoints, end-of-stage checks and curves. The hand-over
+between stages is :mod:`.handover`; where a stage's files live, :mod:`.layout`; what makes a
+stage's result, :mod:`.fingerprint`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import random
 import sys
 import time
@@ -24,19 +24,26 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler
 
 from ..errors import PyfuError
+from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
-from .checkpoint import (CheckpointError, capture_rng, load_checkpoint, load_model_state, model_state, restore_rng,
-                         save_checkpoint)
+from . import callbacks as cb
+from .checkpoint import (CheckpointRecord, capture_rng, load_checkpoint, load_model_state,
+                         model_state, restore_rng, save_checkpoint, stale_temporaries)
 from .config import StageConfig
+from .distributed import DistContext, any_rank, barrier, check_identical, gather_objects, init_distributed, shutdown
 from .fingerprint import StageFingerprint, format_diff
+from .freeze import float_checksum, module_digests, set_train_mode, trainable_parameters
+from .handover import HandOver, freeze, hand_over
+from .interrupt import StopSignals, TrainingInterrupted
 from .layout import StagePlace, stage_place
-from .distributed import DistContext, barrier, broadcast_state, check_identical, gather_objects, init_distributed, shutdown
-from .freeze import apply_freeze, checkpoint_digests, float_checksum, module_digests, set_train_mode, trainable_parameters
 from .losses import cached_class_weights, weighted_cross_entropy
 from .metrics_log import MetricsLog
-from .plots import plot_training_curves
+from .optimizer import make_optimizer
+from .precision import Precision, parse_precision
 from .schedule import PolySchedule
 from .stages import Stage, build_stage
+from .state import StageState
+from .workers import original_errors
 
 ModelFactory = Callable[[Recipe], nn.Module]
 DatasetFactory = Callable[..., Dataset]
@@ -53,6 +60,10 @@ class RanksDiverged(PyfuError):
 
 class ResumeRefused(PyfuError):
     """A stage's checkpoint was written for a different fingerprint than the recipe's now."""
+
+
+class OutputExists(PyfuError):
+    """A fresh run would replace a stage's existing checkpoint without ``overwrite``."""
 
 
 @dataclass
@@ -75,17 +86,21 @@ class StageResult:
 
 
 @dataclass
-class DataHooks:
+class DataSource:
     """How the engine gets data: ``build_dataset(data_config, split, purpose, augment)`` and ``collate``."""
 
     build_dataset: DatasetFactory
     collate: Collate
 
     @classmethod
-    def default(cls) -> DataHooks:
+    def default(cls) -> DataSource:
         from ..data.datasets import build_dataset, collate
 
         return cls(build_dataset, collate)
+
+
+#: The former name, kept while other modules move to :class:`DataSource`.
+DataHooks = DataSource
 
 
 def default_model_factory(recipe: Recipe) -> nn.Module:
@@ -110,21 +125,6 @@ class ResumableSampler(DistributedSampler):
 
     def __len__(self) -> int:
         return max(0, self.num_samples - self.skip)
-
-
-def autocast(precision: str, device: torch.device):
-    """Autocast context for ``bf16`` / ``fp16``; a no-op for ``fp32``."""
-    if precision == "fp32":
-        return contextlib.nullcontext()
-    dtype = torch.bfloat16 if precision == "bf16" else torch.float16
-    return torch.autocast(device_type=device.type, dtype=dtype)
-
-
-def check_precision(precision: str, device: torch.device) -> None:
-    """fp16 needs CUDA (autocast + GradScaler); refuse it elsewhere with a clear message."""
-    if precision == "fp16" and device.type != "cuda":
-        raise PyfuError("train.precision fp16 needs a CUDA device (autocast + GradScaler); "
-                        "on CPU use bf16 or fp32")
 
 
 def to_device(batch: dict, device: torch.device) -> dict:
@@ -173,8 +173,19 @@ def recipe_payload(recipe: Recipe) -> dict[str, Any]:
     return {"recipe": recipe.model_dump(mode="json"), "recipe_yaml": dump_recipe(recipe)}
 
 
+def batch_report(batch: dict) -> str:
+    """Which input tensors of a batch hold non-finite values, and the files of its scans."""
+    bad = [f"{k} ({int((~torch.isfinite(v)).sum())} non-finite)" for k, v in batch.items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    files = [str(m.get("scan") or m.get("image") or m) for m in batch.get("meta", []) if isinstance(m, dict)]
+    where = f" of scans {', '.join(files)}" if files else ""
+    if bad:
+        return f"the batch's inputs are not finite: {', '.join(bad)}{where}; check those files and stats.json"
+    return f"the batch's inputs{where} are finite"
+
+
 @torch.no_grad()
-def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision: str, device: torch.device,
+def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision: Precision, device: torch.device,
                    max_batches: int | None = None) -> Any:
     """Confusion matrix of the stage's own prediction on the validation split."""
     from ..metrics import ConfusionMatrix
@@ -182,11 +193,11 @@ def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision
     matrix = ConfusionMatrix(num_classes)
     was_training = stage.model.training
     stage.model.eval()
-    for index, batch in enumerate(loader):
+    for index, batch in enumerate(original_errors(loader)):
         if max_batches is not None and index >= max_batches:
             break
         batch = to_device(batch, device)
-        with autocast(precision, device):
+        with precision.autocast(device):
             logits = stage.part(*stage.frozen_inputs(batch))
         target = stage.target(batch)
         keep = target != 0
@@ -195,217 +206,145 @@ def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision
     return matrix
 
 
-def make_optimizer(config: StageConfig, params: list[tuple[str, nn.Parameter]]) -> torch.optim.Optimizer:
-    """SGD or Adam over the stage's trainable ``(name, parameter)`` pairs. In the fusion stage the camera
-    backbone's parameters form their own group (``camera_lr``); outside the camera and fusion stages
-    camera-backbone parameters are not optimized."""
-    main_params = [p for n, p in params if not n.startswith("camera_backbone.") or config.name == "camera"]
-    camera_params = [p for n, p in params if n.startswith("camera_backbone.") and config.name == "fusion"]
-    groups = [{"params": main_params, "lr": config.optimizer.lr}]
-    if camera_params:
-        groups.append({"params": camera_params, "lr": config.camera_lr or config.optimizer.lr})
-    opt_cfg = config.optimizer
-    if opt_cfg.name == "sgd":
-        return torch.optim.SGD(groups, lr=opt_cfg.lr, momentum=opt_cfg.momentum, weight_decay=opt_cfg.weight_decay)
-    return torch.optim.Adam(groups, lr=opt_cfg.lr, weight_decay=opt_cfg.weight_decay)
-
-
-@dataclass
-class ThroughputWindow:
-    """One logging window, as the ``train`` record reports it."""
-
-    steps: int
-    elapsed: float
-    samples: int
-    loss: float  # mean per step
-    samples_per_s: float
-    frozen_s: float  # per step
-    trainable_s: float  # per step
-    frozen_total: float
-    step_total: float
-
-
-class Throughput:
-    """Loss and timing of the current logging window, and the totals over the counted windows
-    (the stage result's samples/s and seconds per step)."""
-
-    def __init__(self) -> None:
-        self.total_samples = 0
-        self.total_time = 0.0
-        self.total_frozen = 0.0
-        self.total_step = 0.0
-        self.total_steps = 0
-        self._new_window()
-
-    def _new_window(self) -> None:
-        self.loss = 0.0
-        self.steps = 0
-        self.samples = 0
-        self.t0 = time.perf_counter()
-        self.frozen = 0.0
-        self.step = 0.0
-
-    def add(self, loss: float, samples: int, frozen_s: float, step_s: float) -> None:
-        """One step: its loss, samples over all ranks, frozen-forward and trainable-step seconds."""
-        self.loss += loss
-        self.steps += 1
-        self.samples += samples
-        self.frozen += frozen_s
-        self.step += step_s
-
-    def window(self) -> ThroughputWindow:
-        """The current window up to now."""
-        elapsed = time.perf_counter() - self.t0
-        return ThroughputWindow(steps=self.steps, elapsed=elapsed, samples=self.samples,
-                                loss=self.loss / self.steps, samples_per_s=self.samples / max(elapsed, 1e-9),
-                                frozen_s=self.frozen / self.steps, trainable_s=self.step / self.steps,
-                                frozen_total=self.frozen, step_total=self.step)
-
-    def next_window(self, window: ThroughputWindow, *, count: bool) -> None:
-        """Add ``window`` to the totals when ``count``, and start a new one."""
-        if count:
-            self.total_samples += window.samples
-            self.total_time += window.elapsed
-            self.total_frozen += window.frozen_total
-            self.total_step += window.step_total
-            self.total_steps += window.steps
-        self._new_window()
-
-    @property
-    def samples_per_s(self) -> float:
-        return self.total_samples / max(self.total_time, 1e-9) if self.total_steps else 0.0
-
-    @property
-    def frozen_s_per_step(self) -> float:
-        return self.total_frozen / self.total_steps if self.total_steps else 0.0
-
-    @property
-    def trainable_s_per_step(self) -> float:
-        return self.total_step / self.total_steps if self.total_steps else 0.0
-
-
-@dataclass
-class _RunState:
-    """What one run of a stage works with: built by ``StageRunner._prepare``; ``iteration`` advances,
-    the data/validation fields are filled in after the restore (or start)."""
-
-    model: nn.Module
-    stage: Stage
-    net: nn.Module  # the trainable part, DDP-wrapped when distributed
-    params: list[tuple[str, nn.Parameter]]
-    optimizer: torch.optim.Optimizer
-    schedule: PolySchedule
-    scaler: torch.amp.GradScaler
-    dataset: Dataset
-    iters_per_epoch: int
-    max_iterations: int
-    num_classes: int
-    weights: list[float] | None
-    weight_tensor: torch.Tensor | None
-    inherited: list[str]  # handed-over modules
-    reference: dict[str, str]  # digests of the frozen handed-over modules
-    initial: dict[str, str]  # digests of the frozen modules not handed over
-    source: str
-    frozen: list[str]
-    saved: list[str]
-    iteration: int = 0
-    sampler: ResumableSampler | None = None
-    valid_loader: DataLoader | None = None
-    valid: dict[str, Any] = field(default_factory=dict)
-    names: list[str] = field(default_factory=list)
-
-
 # --- the stage runner --------------------------------------------------------------------------
 
 class StageRunner:
-    """Runs one stage of a recipe (see :func:`train`)."""
+    """Runs one stage of a recipe (see :func:`train`): set-up, the loop, callbacks."""
 
-    def __init__(self, recipe: Recipe, place: StagePlace, out_dir: Path, ctx: DistContext, *, resume: bool,
-                 stop_after: int | None, model_factory: ModelFactory, data: DataHooks,
-                 in_store: bool = False) -> None:
+    def __init__(self, recipe: Recipe, place: StagePlace, work_dir: Path, ctx: DistContext, *, resume: bool,
+                 overwrite: bool, stop_after: int | None, model_factory: ModelFactory, data: DataSource,
+                 precision: Precision, in_store: bool = False) -> None:
         self.recipe = recipe
+        self.place = place
         self.index = place.index
         self.config: StageConfig = recipe.train.stages[place.index]
-        self.out_dir = out_dir
-        self.place = place
-        self.fingerprint = place.fingerprint
-        self.in_store = in_store
+        self.work_dir = work_dir  # the run's folder (class-weight cache)
         self.dir = place.directory
         self.ckpt_path = place.checkpoint
+        self.fingerprint = place.fingerprint
         self.ctx = ctx
         self.resume = resume
+        self.overwrite = overwrite
+        self.in_store = in_store
         self.stop_after = stop_after
         self.model_factory = model_factory
         self.data = data
-        self.precision = recipe.train.precision
+        self.precision = precision
         self.log = MetricsLog(self.dir / "metrics.jsonl", enabled=ctx.is_main)
 
-    # -- hand-over ------------------------------------------------------------------------------
-
-    def _source(self) -> Path | None:
-        return self.place.source
-
-    def _hand_over(self, model: nn.Module, stage: Stage) -> tuple[list[str], dict[str, str], str]:
-        """Load the previous stage's checkpoint strictly; returns inherited modules, their digests, source."""
-        source = self._source()
-        if source is None:
-            if stage.requires and self.config.strict_load:
-                raise CheckpointError(
-                    f"stage {self.config.name!r} trains on frozen pretrained {', '.join(stage.requires)} but the "
-                    "recipe runs no stage before it: set init_from to a checkpoint (or strict_load: false)")
-            return [], {}, ""
-        if not source.is_file():
-            raise CheckpointError(
-                f"stage {self.config.name!r} starts from {source}, which does not exist: run the previous stage "
-                "first (pyfu train --stages ...) or set the stage's init_from")
-        payload = load_checkpoint(source)
-        if not payload.get("complete", False):
-            raise CheckpointError(f"{source} is from an unfinished stage {payload.get('stage')!r} "
-                                  f"(iteration {payload.get('iteration')}): finish it with --resume first")
-        info = load_model_state(model, payload["model"], required=stage.requires, strict=self.config.strict_load,
-                                source=f"checkpoint {source}")
-        inherited = info["modules"]
-        # Reference of the frozen check: the loaded state. After a strict load it is the checkpoint's
-        # own (asserted here); after a lenient one it is what was loaded plus the initialised rest.
-        reference = module_digests(model, inherited)
-        if self.config.strict_load and reference != checkpoint_digests(payload["model"], inherited):
-            raise CheckpointError(f"{source}: loaded state differs from the checkpoint's")
-        return inherited, reference, str(source)
-
-    # -- main -----------------------------------------------------------------------------------
+    # -- run ------------------------------------------------------------------------------------
 
     def run(self) -> StageResult:
-        payload = self._load_resume()
+        """Skip (finished), or set up, restore or start, loop, and finish the stage."""
+        payload = self._own_checkpoint()
         if payload is not None and payload.get("complete"):
             return self._skip_complete(payload)
-        self._prepare_directory(fresh=payload is None)
         seed_everything(self.recipe.train.seed)
-        state = self._prepare(payload)
-        if payload is not None:
-            self._restore(state, payload)
-        else:
-            self._start(state)
-        state.sampler = ResumableSampler(state.dataset, self.ctx.world_size, self.ctx.rank, self.recipe.train.seed)
-        state.valid_loader = self._valid_loader(state.stage) if self.ctx.is_main else None
-        state.valid = dict(payload.get("valid", {})) if payload else {}
-        state.names = class_names(self.recipe, state.num_classes)
+        state = self.prepare(payload)
+        self._begin(state, payload)  # the inputs are valid: only now is anything replaced
+        callbacks = self.callbacks()
+        with StopSignals(f"stage {self.config.name!r}") as signals:
+            try:
+                for callback in callbacks:
+                    callback.before_stage(state)
+                reason = self.loop(state, callbacks, signals)
+                if reason is None:
+                    for callback in callbacks:
+                        callback.after_stage(state)
+            finally:
+                for callback in callbacks:
+                    callback.close(state)
+            if reason is not None:
+                self.checkpoint(state, complete=False)
+                self.log.write("stopped", iteration=state.iteration, reason=reason)
+            if signals.received:
+                self._say_interrupted(signals.received, state)
+        return self._result(state, complete=reason is None)
 
-        stopped, meter = self._train(state)
-        result = StageResult(self.config.name, self.dir, self.ckpt_path, False, state.iteration, state.max_iterations,
-                             samples_per_s=meter.samples_per_s, frozen_s_per_step=meter.frozen_s_per_step,
-                             trainable_s_per_step=meter.trainable_s_per_step, fingerprint=self.fingerprint)
-        if stopped and state.iteration < state.max_iterations:
-            self._checkpoint(state, False)
-            self.log.write("stopped", iteration=state.iteration, reason=f"stop_after={self.stop_after}")
-            return result
-        return self._finish(state, result)
+    def callbacks(self) -> list[cb.Callback]:
+        """The stage's callbacks, in the order they run."""
+        progress = [cb.ProgressBar(self.config.name)] if self.ctx.is_main and self.recipe.train.progress else []
+        return [cb.ThroughputLog(self), *progress, cb.PeriodicValidation(self), cb.PeriodicCheckpoint(self),
+                cb.EndOfStageChecks(self), cb.FinalCheckpoint(self), cb.Curves(self)]
 
-    # -- resume / skip --------------------------------------------------------------------------
+    def loop(self, state: StageState, callbacks: list[cb.Callback], signals: StopSignals) -> str | None:
+        """Steps until the last iteration; returns why it stopped early (``stop_after=N``, a signal) or None."""
+        set_train_mode(state.model, state.stage.trainable, True)
+        steps = 0
+        while state.iteration < state.max_iterations:
+            for batch in original_errors(self._epoch_loader(state)):
+                self.step(state, batch)
+                steps += 1
+                for callback in callbacks:
+                    callback.after_step(state)
+                if state.iteration >= state.max_iterations:
+                    break
+                if any_rank(self.ctx, signals.received is not None):
+                    return signals.received or "signal on another rank"
+                if self.stop_after is not None and steps >= self.stop_after:
+                    return f"stop_after={self.stop_after}"
+        return None
 
-    def _load_resume(self) -> dict[str, Any] | None:
+    def step(self, state: StageState, batch: dict) -> None:
+        """One optimizer step (forward, loss, backward, clip, step, schedule), then ``iteration += 1``."""
+        cfg, ctx = self.config, self.ctx
+        timed = ctx.device.type != "cuda" or (state.iteration + 1) % self.recipe.train.log_every == 0
+        state.epoch_of_step = state.iteration // state.iters_per_epoch
+        batch = to_device(batch, ctx.device)
+        t0 = self._clock(timed)
+        with self.precision.autocast(ctx.device):
+            inputs = state.stage.frozen_inputs(batch)
+            t1 = self._clock(timed)
+            logits = state.net(*inputs)
+        loss = weighted_cross_entropy(logits, state.stage.target(batch), state.weight_tensor)
+        if not torch.isfinite(loss):
+            raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {state.iteration}; "
+                            f"{batch_report(batch)}; if they are, lower the learning rate or use fp32")
+        state.optimizer.zero_grad(set_to_none=True)
+        state.scaler.scale(loss).backward()
+        if cfg.grad_clip:
+            state.scaler.unscale_(state.optimizer)
+            torch.nn.utils.clip_grad_norm_([p for _, p in state.params], cfg.grad_clip)
+        state.scaler.step(state.optimizer)
+        state.scaler.update()
+        state.schedule.step()
+        t2 = self._clock(timed)
+        state.iteration += 1
+        samples = int(inputs[-1].shape[0]) * ctx.world_size
+        state.meter.add(float(loss.detach()), samples, *((t1 - t0, t2 - t1) if timed else (None, None)))
+
+    def _clock(self, timed: bool) -> float:
+        """Now; on CUDA, after the queued work when this step is timed (untimed steps never synchronize)."""
+        if timed and self.ctx.device.type == "cuda":
+            torch.cuda.synchronize(self.ctx.device)
+        return time.perf_counter()
+
+    def _result(self, state: StageState, *, complete: bool) -> StageResult:
+        meter = state.meter
+        return StageResult(self.config.name, self.dir, self.ckpt_path, complete, state.iteration, state.max_iterations,
+                           dict(state.valid) if complete else {}, samples_per_s=meter.samples_per_s,
+                           frozen_s_per_step=meter.frozen_s_per_step, trainable_s_per_step=meter.trainable_s_per_step,
+                           fingerprint=self.fingerprint)
+
+    def _say_interrupted(self, signal_name: str, state: StageState) -> None:
+        message = (f"{signal_name}: stage {self.config.name!r} stopped at iteration {state.iteration} with a checkpoint "
+                   f"in {self.ckpt_path}; continue with --resume")
+        if self.ctx.is_main:
+            print(f"pyfu: {message}", file=sys.stderr)
+        raise TrainingInterrupted(message)
+
+    # -- resume, skip, fresh start --------------------------------------------------------------
+
+    def _own_checkpoint(self) -> dict[str, Any] | None:
         """The stage's own checkpoint when resuming (always in the stage store) and there is one;
-        refused when it was written for another fingerprint."""
-        if not ((self.resume or self.in_store) and self.ckpt_path.is_file()):
+        refused when it was written for another fingerprint. A fresh run never replaces one unless
+        ``overwrite``."""
+        if not self.ckpt_path.is_file():
+            return None
+        if not (self.resume or self.in_store):
+            if not self.overwrite:
+                raise OutputExists(f"{self.ckpt_path} exists (stage {self.config.name!r}): continue it with --resume, "
+                                   "replace it with --overwrite, or train into another --out folder")
             return None
         payload = load_checkpoint(self.ckpt_path)
         self._check_fingerprint(payload)
@@ -433,59 +372,92 @@ class StageRunner:
                            int(payload["max_iterations"]), dict(payload.get("valid", {})), skipped=True,
                            reused=self.in_store, fingerprint=self.fingerprint)
 
-    def _prepare_directory(self, *, fresh: bool) -> None:
-        """A fresh run starts with an empty metrics log; all ranks wait for rank 0."""
-        if fresh and self.ctx.is_main:
-            self.dir.mkdir(parents=True, exist_ok=True)
-            (self.dir / "metrics.jsonl").unlink(missing_ok=True)
-        barrier(self.ctx)
+    def _begin(self, state: StageState, payload: dict[str, Any] | None) -> None:
+        """Rank 0 tidies the folder (stale temporaries; on resume the log cut back to the checkpoint's
+        iteration; fresh, the previous run's files), then the ``resume`` or ``start`` record."""
+        ctx = self.ctx
+        if ctx.is_main:
+            prepare_output_dir(self.dir, "stage folder")
+            for tmp in stale_temporaries(self.dir):
+                tmp.unlink(missing_ok=True)
+            if payload is not None:
+                self.log.truncate_after(int(payload["iteration"]))
+            else:
+                for old in (self.ckpt_path, self.dir / "curves.png"):
+                    old.unlink(missing_ok=True)
+                self.log.reset()
+        barrier(ctx)
+        if payload is not None:
+            self._restore(state, payload)
+        else:
+            self._start(state)
+
+    def _restore(self, state: StageState, payload: dict[str, Any]) -> None:
+        """Optimizer, schedule, scaler, iteration and this rank's RNG state from the resume checkpoint."""
+        ctx, seed = self.ctx, self.recipe.train.seed
+        state.optimizer.load_state_dict(payload["optimizer"])
+        state.schedule.load_state_dict(payload["schedule"])
+        if payload.get("scaler"):
+            state.scaler.load_state_dict(payload["scaler"])
+        state.iteration = int(payload["iteration"])
+        state.valid = dict(payload.get("valid", {}))
+        rng = payload.get("rng", [])
+        if len(rng) == ctx.world_size:
+            restore_rng(rng[ctx.rank])
+        else:
+            seed_everything(seed + 1009 * ctx.rank + state.iteration)
+            if ctx.is_main:
+                print(f"pyfu: checkpoint has RNG states of {len(rng)} rank(s), this run has {ctx.world_size}; "
+                      "reseeding", file=sys.stderr)
+        self.log.write("resume", iteration=state.iteration, checkpoint=str(self.ckpt_path))
+
+    def _start(self, state: StageState) -> None:
+        """Seed this rank for a fresh stage and log its set-up."""
+        ctx = self.ctx
+        seed_everything(self.recipe.train.seed + 1009 * ctx.rank + 17 * (self.index + 1))
+        self.log.write("start", stage=self.config.name, max_iterations=state.max_iterations,
+                       iterations_per_epoch=state.iters_per_epoch, world_size=ctx.world_size, device=str(ctx.device),
+                       precision=self.precision.name, trainable=list(state.stage.trainable), frozen=state.frozen,
+                       inherited=state.handover.modules, source=state.handover.source, class_weights=state.weights,
+                       train_samples=len(state.dataset),
+                       trainable_parameters=sum(p.numel() for _, p in state.params),
+                       fingerprint=self.fingerprint.digest)
 
     # -- set-up ---------------------------------------------------------------------------------
 
-    def _prepare(self, payload: dict[str, Any] | None) -> _RunState:
-        """Model, hand-over, freezing, optimizer, data, schedule, scaler, class weights and DDP, in that order."""
+    def prepare(self, payload: dict[str, Any] | None) -> StageState:
+        """Model, hand-over, freezing, optimizer, data, schedule, scaler, class weights, DDP, validation data."""
         cfg, ctx = self.config, self.ctx
         model = self.model_factory(self.recipe).to(ctx.device)
         stage = build_stage(cfg, model)
-        inherited, reference, source = self._inherit(model, stage, payload)
-        frozen, reference, initial = self._freeze(model, stage, reference, payload)
-        saved = sorted(set(inherited) | set(stage.trainable))
+        if payload is None:
+            handover = hand_over(self.recipe, model, stage, self.place.source)
+            frozen = freeze(model, stage, handover)
+        else:  # resuming: the stage's own state and its recorded hand-over
+            load_model_state(model, payload["model"], strict=True, source=f"checkpoint {self.ckpt_path}")
+            recorded = HandOver.from_payload(payload["handover"])
+            handover = HandOver(recorded.modules, dict(recorded.digests), source=recorded.source)
+            frozen = freeze(model, stage, handover)
+            handover.initial.update(recorded.initial)  # the initial state recorded at the stage's start
+        saved = sorted(set(handover.modules) | set(stage.trainable))
         self._sync_batchnorm(stage)
-        params = self._trainable_parameters(model, stage)
+        params = trainable_parameters(model, stage.trainable)
+        if not params:
+            raise PyfuError(f"stage {cfg.name!r} has no trainable parameters")
         optimizer = make_optimizer(cfg, params)
         dataset, iters_per_epoch = self._train_dataset(stage)
         max_iterations = cfg.iterations or cfg.epochs * iters_per_epoch  # type: ignore[operator]
         schedule = PolySchedule(optimizer, max_iterations, cfg.optimizer.poly_power)
-        scaler = torch.amp.GradScaler("cuda", enabled=self.precision == "fp16")
         num_classes = stage_num_classes(self.recipe, cfg.name)
         weights = self._class_weights(stage, num_classes)
         weight_tensor = None if weights is None else torch.tensor(weights, dtype=torch.float32, device=ctx.device)
         net = self._wrap_ddp(stage)
-        return _RunState(model=model, stage=stage, net=net, params=params, optimizer=optimizer, schedule=schedule,
-                         scaler=scaler, dataset=dataset, iters_per_epoch=iters_per_epoch,
-                         max_iterations=max_iterations, num_classes=num_classes, weights=weights,
-                         weight_tensor=weight_tensor, inherited=inherited, reference=reference, initial=initial,
-                         source=source, frozen=frozen, saved=saved)
-
-    def _inherit(self, model: nn.Module, stage: Stage,
-                 payload: dict[str, Any] | None) -> tuple[list[str], dict[str, str], str]:
-        """Resuming: the stage's own state and its recorded hand-over; else the previous stage's hand-over."""
-        if payload is None:
-            return self._hand_over(model, stage)
-        load_model_state(model, payload["model"], strict=True, source=f"checkpoint {self.ckpt_path}")
-        handover = payload["handover"]
-        return list(handover["modules"]), dict(handover["digests"]), handover["source"]
-
-    def _freeze(self, model: nn.Module, stage: Stage, reference: dict[str, str],
-                payload: dict[str, Any] | None) -> tuple[list[str], dict[str, str], dict[str, str]]:
-        """Freeze all but the trainable part; returns the frozen modules and the references of the frozen check."""
-        frozen = apply_freeze(model, stage.trainable)
-        reference = {m: d for m, d in reference.items() if m in frozen}  # trainable parts may move
-        # Frozen modules not handed over must not move either: reference = their initial state.
-        initial = module_digests(model, [m for m in frozen if m not in reference])
-        if payload is not None:
-            initial.update(dict(payload["handover"].get("initial", {})))
-        return frozen, reference, initial
+        return StageState(model=model, stage=stage, net=net, params=params, optimizer=optimizer, schedule=schedule,
+                          scaler=self.precision.scaler(), dataset=dataset, iters_per_epoch=iters_per_epoch,
+                          max_iterations=max_iterations, num_classes=num_classes, weights=weights,
+                          weight_tensor=weight_tensor, handover=handover, frozen=frozen, saved=saved,
+                          valid_loader=self._valid_loader(stage) if ctx.is_main else None,
+                          names=class_names(self.recipe, num_classes))
 
     def _sync_batchnorm(self, stage: Stage) -> None:
         ctx = self.ctx
@@ -496,12 +468,6 @@ class StageRunner:
                 print("pyfu: sync_batchnorm needs CUDA (SyncBatchNorm has no CPU kernel); using per-rank "
                       "BatchNorm on CPU", file=sys.stderr)
 
-    def _trainable_parameters(self, model: nn.Module, stage: Stage) -> list[tuple[str, nn.Parameter]]:
-        params = trainable_parameters(model, stage.trainable)
-        if not params:
-            raise PyfuError(f"stage {self.config.name!r} has no trainable parameters")
-        return params
-
     def _train_dataset(self, stage: Stage) -> tuple[Dataset, int]:
         """The augmented training split and the iterations per epoch of one process."""
         cfg, ctx = self.config, self.ctx
@@ -509,8 +475,8 @@ class StageRunner:
         per_rank = len(dataset) // ctx.world_size
         iters_per_epoch = per_rank // cfg.batch_size
         if iters_per_epoch < 1:
-            raise PyfuError(f"stage {cfg.name!r}: batch_size {cfg.batch_size} exceeds the {per_rank} training "
-                            f"sample(s) per process ({len(dataset)} in total, {ctx.world_size} process(es))")
+            raise PyfuError(f"stage {cfg.name!r}: batch_size {cfg.batch_size} (per process) exceeds the {per_rank} "
+                            f"training sample(s) per process ({len(dataset)} in total, {ctx.world_size} process(es))")
         return dataset, iters_per_epoch
 
     def _wrap_ddp(self, stage: Stage) -> nn.Module:
@@ -523,221 +489,17 @@ class StageRunner:
             ddp_kwargs["device_ids"] = [ctx.device.index]
         return torch.nn.parallel.DistributedDataParallel(stage.part, **ddp_kwargs)
 
-    def _restore(self, state: _RunState, payload: dict[str, Any]) -> None:
-        """Optimizer, schedule, scaler, iteration and this rank's RNG state from the resume checkpoint."""
-        ctx, seed = self.ctx, self.recipe.train.seed
-        state.optimizer.load_state_dict(payload["optimizer"])
-        state.schedule.load_state_dict(payload["schedule"])
-        if payload.get("scaler"):
-            state.scaler.load_state_dict(payload["scaler"])
-        state.iteration = int(payload["iteration"])
-        rng = payload.get("rng", [])
-        if len(rng) == ctx.world_size:
-            restore_rng(rng[ctx.rank])
-        else:
-            seed_everything(seed + 1009 * ctx.rank + state.iteration)
-            if ctx.is_main:
-                print(f"pyfu: checkpoint has RNG states of {len(rng)} rank(s), this run has {ctx.world_size}; "
-                      "reseeding", file=sys.stderr)
-        self.log.write("resume", iteration=state.iteration, checkpoint=str(self.ckpt_path))
-
-    def _start(self, state: _RunState) -> None:
-        """Seed this rank for a fresh stage and log its set-up."""
-        ctx = self.ctx
-        seed_everything(self.recipe.train.seed + 1009 * ctx.rank + 17 * (self.index + 1))
-        self.log.write("start", stage=self.config.name, max_iterations=state.max_iterations,
-                       iterations_per_epoch=state.iters_per_epoch, world_size=ctx.world_size, device=str(ctx.device),
-                       precision=self.precision, trainable=list(state.stage.trainable), frozen=state.frozen,
-                       inherited=state.inherited, source=state.source, class_weights=state.weights,
-                       train_samples=len(state.dataset),
-                       trainable_parameters=sum(p.numel() for _, p in state.params))
-
-    # -- checkpoint and validation --------------------------------------------------------------
-
-    def _checkpoint(self, state: _RunState, complete: bool, extra: dict | None = None) -> None:
-        """All ranks contribute their RNG state; rank 0 writes the checkpoint."""
-        ctx = self.ctx
-        rng_states = gather_objects(ctx, capture_rng())
-        if not ctx.is_main:
-            return
-        payload = {
-            "stage": self.config.name, "complete": complete, "iteration": state.iteration,
-            "max_iterations": state.max_iterations, "epoch": state.iteration // state.iters_per_epoch,
-            "world_size": ctx.world_size,
-            "model": model_state(state.model, state.saved), "saved_modules": state.saved,
-            "optimizer": state.optimizer.state_dict(), "schedule": state.schedule.state_dict(),
-            "scaler": state.scaler.state_dict() if state.scaler.is_enabled() else {},
-            "rng": rng_states, "valid": state.valid,
-            "handover": {"modules": state.inherited, "digests": state.reference, "initial": state.initial,
-                         "source": state.source},
-            "fingerprint": self.fingerprint.to_payload(),
-            "torch_version": str(torch.__version__), **recipe_payload(self.recipe), **plugin_metadata(),
-            **(extra or {}),
-        }
-        save_checkpoint(self.ckpt_path, payload)
-
-    def _validate(self, state: _RunState) -> None:
-        """Validation mIoU on rank 0 (when there is a validation split), then a barrier."""
-        if state.valid_loader is not None:
-            matrix = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
-                                    self.ctx.device, self.config.val_batches)
-            state.valid = {"iteration": state.iteration, "miou": matrix.miou(),
-                           "per_class": matrix.per_class(state.names), "points": matrix.num_points}
-            self.log.write("valid", iteration=state.iteration, epoch=state.iteration / state.iters_per_epoch,
-                           miou=state.valid["miou"], per_class=state.valid["per_class"],
-                           pixels=state.valid["points"])
-        barrier(self.ctx)
-
-    # -- training loop --------------------------------------------------------------------------
-
-    def _train(self, state: _RunState) -> tuple[bool, Throughput]:
-        """Train until ``max_iterations`` or ``stop_after``; returns whether it stopped early and the meter.
-        A KeyboardInterrupt leaves a checkpoint behind."""
-        progress = self._progress_bar(state)
-        set_train_mode(state.model, state.stage.trainable, True)
-        meter = Throughput()
-        try:
-            stopped = self._train_epochs(state, meter, progress)
-        except KeyboardInterrupt:
-            if progress is not None:
-                progress.close()
-            self._checkpoint(state, False)
-            raise
-        if progress is not None:
-            progress.close()
-        return stopped, meter
-
-    def _progress_bar(self, state: _RunState) -> Any:
-        if not (self.ctx.is_main and self.recipe.train.progress):
-            return None
-        from tqdm import tqdm
-
-        return tqdm(total=state.max_iterations, initial=state.iteration, desc=f"{self.config.name}",
-                    dynamic_ncols=True, file=sys.stderr, leave=True)
-
-    def _epoch_loader(self, state: _RunState, epoch: int) -> DataLoader:
-        """This rank's loader for ``epoch``, skipping the batches already done of it (resume)."""
+    def _epoch_loader(self, state: StageState) -> DataLoader:
+        """This rank's loader for the current epoch, skipping the batches already done of it (resume)."""
         cfg, ctx = self.config, self.ctx
-        state.sampler.set_epoch(epoch)
-        state.sampler.skip = (state.iteration % state.iters_per_epoch) * cfg.batch_size
+        epoch = state.iteration // state.iters_per_epoch
+        sampler = ResumableSampler(state.dataset, ctx.world_size, ctx.rank, self.recipe.train.seed)
+        sampler.set_epoch(epoch)
+        sampler.skip = (state.iteration % state.iters_per_epoch) * cfg.batch_size
         generator = torch.Generator().manual_seed(self.recipe.train.seed * 7919 + epoch * 131 + ctx.rank)
-        return DataLoader(state.dataset, batch_size=cfg.batch_size, sampler=state.sampler,
+        return DataLoader(state.dataset, batch_size=cfg.batch_size, sampler=sampler,
                           collate_fn=self.data.collate, num_workers=self.recipe.data.num_workers, drop_last=True,
                           generator=generator, pin_memory=ctx.device.type == "cuda")
-
-    def _train_epochs(self, state: _RunState, meter: Throughput, progress: Any) -> bool:
-        """The loop over epochs and batches; returns True when ``stop_after`` ended it."""
-        cfg = self.config
-        stopped = False
-        steps_this_run = 0
-        while state.iteration < state.max_iterations and not stopped:
-            epoch = state.iteration // state.iters_per_epoch
-            for batch in self._epoch_loader(state, epoch):
-                loss, samples, frozen_s, step_s = self._step(state, batch)
-                state.iteration += 1
-                steps_this_run += 1
-                meter.add(float(loss.detach()), samples * self.ctx.world_size, frozen_s, step_s)
-                if state.iteration % self.recipe.train.log_every == 0 or state.iteration == state.max_iterations:
-                    self._log_window(state, meter, epoch, progress)
-                if progress is not None:
-                    progress.update(1)
-                if cfg.val_every and state.iteration % cfg.val_every == 0 and state.iteration < state.max_iterations:
-                    self._validate(state)
-                if state.iteration % cfg.checkpoint_every == 0 and state.iteration < state.max_iterations:
-                    self._checkpoint(state, False)
-                if state.iteration >= state.max_iterations:
-                    break
-                if self.stop_after is not None and steps_this_run >= self.stop_after:
-                    stopped = True
-                    break
-            if (cfg.epochs and state.iteration % state.iters_per_epoch == 0 and state.iteration < state.max_iterations
-                    and not stopped):
-                self._validate(state)
-        return stopped
-
-    def _step(self, state: _RunState, batch: dict) -> tuple[torch.Tensor, int, float, float]:
-        """One optimizer step; returns the loss, the batch size, and the frozen-forward and trainable-step seconds."""
-        cfg, ctx = self.config, self.ctx
-        batch = to_device(batch, ctx.device)
-        t0 = time.perf_counter()
-        with autocast(self.precision, ctx.device):
-            inputs = state.stage.frozen_inputs(batch)
-            t1 = time.perf_counter()
-            logits = state.net(*inputs)
-        loss = weighted_cross_entropy(logits, state.stage.target(batch), state.weight_tensor)
-        if not torch.isfinite(loss):
-            raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {state.iteration}; "
-                            "lower the learning rate or use fp32")
-        state.optimizer.zero_grad(set_to_none=True)
-        state.scaler.scale(loss).backward()
-        if cfg.grad_clip:
-            state.scaler.unscale_(state.optimizer)
-            torch.nn.utils.clip_grad_norm_([p for _, p in state.params], cfg.grad_clip)
-        state.scaler.step(state.optimizer)
-        state.scaler.update()
-        state.schedule.step()
-        if ctx.device.type == "cuda":
-            torch.cuda.synchronize(ctx.device)
-        t2 = time.perf_counter()
-        return loss, int(inputs[-1].shape[0]), t1 - t0, t2 - t1
-
-    def _log_window(self, state: _RunState, meter: Throughput, epoch: int, progress: Any) -> None:
-        """The ``train`` record of the window just ended; then a new window."""
-        window = meter.window()
-        lr = state.schedule.lr()
-        self.log.write("train", iteration=state.iteration, epoch=epoch, loss=window.loss, lr=lr,
-                       samples_per_s=window.samples_per_s, frozen_s=window.frozen_s, trainable_s=window.trainable_s)
-        if progress is not None:
-            progress.set_postfix(loss=f"{window.loss:.3f}", lr=f"{lr:.2e}",
-                                 samples_s=f"{window.samples_per_s:.1f}")
-        # The first window (the stage's first iteration alone) includes warm-up: not in the totals.
-        meter.next_window(window, count=state.iteration > 1 or window.steps > 1)
-
-    # -- end of stage ---------------------------------------------------------------------------
-
-    def _finish(self, state: _RunState, result: StageResult) -> StageResult:
-        """Final validation, cross-rank identity, frozen check, final checkpoint, ``end`` record and plot."""
-        cfg, ctx = self.config, self.ctx
-        self._validate(state)
-        result.valid = state.valid
-        broadcast_state(state.stage.part, ctx)  # BN statistics of the trainable part: rank 0's everywhere
-        identity = self._check_ranks(state)
-        now = self._check_frozen(state)
-        result.complete = True
-        self._checkpoint(state, True, {"rank_checksum": identity, "frozen_check": {"ok": True, "digests": now}})
-        self.log.write("end", iteration=state.iteration, samples_per_s=result.samples_per_s,
-                       valid_miou=state.valid.get("miou"), frozen_s_per_step=result.frozen_s_per_step,
-                       trainable_s_per_step=result.trainable_s_per_step)
-        if ctx.is_main:
-            plot_training_curves(self.dir / "metrics.jsonl", self.dir / "curves.png",
-                                 title=f"{self.recipe.name}: stage {cfg.name}")
-        barrier(ctx)
-        return result
-
-    def _check_ranks(self, state: _RunState) -> dict[str, Any]:
-        """Log the cross-rank checksum; raise RanksDiverged when the ranks' model states differ."""
-        identity = check_identical(state.model, self.ctx)
-        self.log.write("rank_checksum", **identity)
-        if not identity["identical"]:
-            raise RanksDiverged(f"stage {self.config.name!r}: model state differs between ranks: {identity['per_rank']}")
-        return identity
-
-    def _check_frozen(self, state: _RunState) -> dict[str, str]:
-        """Log the frozen check; raise FrozenModuleChanged when a frozen module moved. Returns the digests now."""
-        reference, initial, source = state.reference, state.initial, state.source
-        now = module_digests(state.model, list(reference) + list(initial))
-        changed = [m for m, d in {**reference, **initial}.items() if now.get(m) != d]
-        model_dict = state.model.state_dict()
-        self.log.write("frozen_check", modules={m: {"reference": d, "now": now.get(m),
-                                                    "float_sum": float_checksum(model_dict, [m])}
-                                                for m, d in {**reference, **initial}.items()},
-                       checked_against=source or "initial state", ok=not changed)
-        if changed:
-            raise FrozenModuleChanged(f"stage {self.config.name!r}: frozen module(s) {changed} changed during training "
-                                      f"(parameter/buffer digests differ from {source or 'their initial state'})")
-        return now
-
-    # -- data helpers ---------------------------------------------------------------------------
 
     def _valid_loader(self, stage: Stage) -> DataLoader | None:
         try:
@@ -747,8 +509,9 @@ class StageRunner:
             return None
         if len(dataset) == 0:
             return None
+        # Its own generator: iterating the loader then never draws from the training RNG.
         return DataLoader(dataset, batch_size=self.config.batch_size, shuffle=False, collate_fn=self.data.collate,
-                          num_workers=self.recipe.data.num_workers)
+                          num_workers=self.recipe.data.num_workers, generator=torch.Generator().manual_seed(0))
 
     def _class_weights(self, stage: Stage, num_classes: int) -> list[float] | None:
         if self.config.class_weights == "none":
@@ -764,8 +527,63 @@ class StageRunner:
             for i in range(len(dataset)):
                 yield stage.target(self.data.collate([dataset[i]]))
 
-        return cached_class_weights(self.out_dir / "class_weights.json", stage.name, fingerprint, labels(), num_classes,
-                                    write=self.ctx.is_main)
+        return cached_class_weights(self.work_dir / "class_weights.json", stage.name, fingerprint, labels(),
+                                    num_classes, write=self.ctx.is_main)
+
+    # -- checkpoint, validation, end-of-stage checks (called by the callbacks) -------------------
+
+    def checkpoint(self, state: StageState, *, complete: bool, extra: dict[str, Any] | None = None) -> None:
+        """All ranks contribute their RNG state; rank 0 writes the checkpoint."""
+        ctx = self.ctx
+        rng_states = gather_objects(ctx, capture_rng())
+        if not ctx.is_main:
+            return
+        extra = extra or {}
+        record = CheckpointRecord(
+            stage=self.config.name, complete=complete, iteration=state.iteration, max_iterations=state.max_iterations,
+            epoch=state.iteration // state.iters_per_epoch, world_size=ctx.world_size,
+            model=model_state(state.model, state.saved), saved_modules=state.saved,
+            optimizer=state.optimizer.state_dict(), schedule=state.schedule.state_dict(),
+            scaler=state.scaler.state_dict() if state.scaler.is_enabled() else {}, rng=rng_states, valid=state.valid,
+            handover=state.handover.to_payload(), fingerprint=self.fingerprint.to_payload(),
+            **recipe_payload(self.recipe), **plugin_metadata(),
+            rank_checksum=extra.get("rank_checksum"), frozen_check=extra.get("frozen_check"))
+        save_checkpoint(self.ckpt_path, record.to_payload())
+
+    def validate(self, state: StageState) -> None:
+        """Validation mIoU on rank 0 (when there is a validation split), then a barrier."""
+        if state.valid_loader is not None:
+            matrix = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
+                                    self.ctx.device, self.config.val_batches)
+            state.valid = {"iteration": state.iteration, "miou": matrix.miou(),
+                           "per_class": matrix.per_class(state.names), "points": matrix.num_points}
+            self.log.write("valid", iteration=state.iteration, epoch=state.iteration / state.iters_per_epoch,
+                           miou=state.valid["miou"], per_class=state.valid["per_class"],
+                           pixels=state.valid["points"])
+        barrier(self.ctx)
+
+    def check_ranks(self, state: StageState) -> dict[str, Any]:
+        """Log the cross-rank checksum; raise RanksDiverged when the ranks' model states differ."""
+        identity = check_identical(state.model, self.ctx)
+        self.log.write("rank_checksum", **identity)
+        if not identity["identical"]:
+            raise RanksDiverged(f"stage {self.config.name!r}: model state differs between ranks: {identity['per_rank']}")
+        return identity
+
+    def check_frozen(self, state: StageState) -> dict[str, str]:
+        """Log the frozen check; raise FrozenModuleChanged when a frozen module moved. Returns the digests now."""
+        reference, initial, source = state.handover.digests, state.handover.initial, state.handover.source
+        now = module_digests(state.model, list(reference) + list(initial))
+        changed = [m for m, d in {**reference, **initial}.items() if now.get(m) != d]
+        model_dict = state.model.state_dict()
+        self.log.write("frozen_check", modules={m: {"reference": d, "now": now.get(m),
+                                                    "float_sum": float_checksum(model_dict, [m])}
+                                                for m, d in {**reference, **initial}.items()},
+                       checked_against=source or "initial state", ok=not changed)
+        if changed:
+            raise FrozenModuleChanged(f"stage {self.config.name!r}: frozen module(s) {changed} changed during training "
+                                      f"(parameter/buffer digests differ from {source or 'their initial state'})")
+        return now
 
 
 # --- entry point -------------------------------------------------------------------------------
@@ -785,32 +603,39 @@ def select_stages(recipe: Recipe, names: Sequence[str] | None) -> list[int]:
 
 def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool = False, out_dir: str | Path | None = None,
           stop_after: int | None = None, model_factory: ModelFactory | None = None,
-          data: DataHooks | None = None, stage_store: str | Path | None = None) -> list[StageResult]:
+          data: DataSource | None = None, stage_store: str | Path | None = None,
+          overwrite: bool = False) -> list[StageResult]:
     """Run the recipe's stages (or the named subset, in recipe order) and return their results.
 
     ``resume`` continues each unfinished stage from its checkpoint and skips finished ones, and
-    refuses a checkpoint written for another stage fingerprint (:mod:`.fingerprint`);
+    refuses a checkpoint written for another stage fingerprint (:mod:`.fingerprint`). A fresh run
+    refuses a stage folder that holds a checkpoint unless ``overwrite``; even then nothing is
+    replaced before the stage's inputs were read and its model built.
     ``stop_after`` stops (with a checkpoint) after that many iterations of this invocation.
     ``stage_store``: each stage's folder is ``stage_store/<fingerprint>/`` instead of
     ``out_dir/<stage>/``; a finished one there is reused (``reused=True``), an unfinished one resumed.
+    SIGINT/SIGTERM finish the current step, write a checkpoint and raise :class:`TrainingInterrupted`.
     Under ``torchrun`` every rank calls this; rank 0 alone writes logs and checkpoints.
     """
     indices = select_stages(recipe, stages)
+    store = Path(stage_store) if stage_store is not None else None
+    work_dir = store if store is not None else Path(out_dir or recipe.train.out_dir)
     ctx = init_distributed(recipe.train.device)
     try:
-        check_precision(recipe.train.precision, ctx.device)
+        precision = parse_precision(recipe.train.precision, ctx.device)
         if recipe.train.threads:
             torch.set_num_threads(recipe.train.threads)
-        out = Path(out_dir or recipe.train.out_dir)
-        store = Path(stage_store) if stage_store is not None else None
+        if ctx.is_main:
+            prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
         model_factory = model_factory or default_model_factory
-        data = data or DataHooks.default()
+        data = data or DataSource.default()
         # (issue 8's preflight(...) of the recipe and its inputs goes here, before the first stage)
         results = []
         for index in indices:
-            place = stage_place(recipe, index, out, store, ctx.device.type)
-            runner = StageRunner(recipe, place, store or out, ctx, resume=resume, stop_after=stop_after,
-                                 model_factory=model_factory, data=data, in_store=store is not None)
+            place = stage_place(recipe, index, work_dir, store, ctx.device.type)
+            runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
+                                 stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
+                                 in_store=store is not None)
             result = runner.run()
             results.append(result)
             if not result.complete:

@@ -1,9 +1,14 @@
-"""Metrics log: one JSON object per line, per stage (``<out_dir>/<stage>/metrics.jsonl``), rank 0 only."""
+"""Metrics log: one JSON object per line, per stage (``<out_dir>/<stage>/metrics.jsonl``), rank 0 only.
+
+A line torn by a crash mid-write is skipped when read; a resume cuts the log back to the
+checkpoint's iteration, so replayed iterations are not recorded twice.
+"""
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -37,11 +42,36 @@ class MetricsLog:
         with self.path.open("a") as handle:
             handle.write(json.dumps(record, sort_keys=False) + "\n")
 
+    def reset(self) -> None:
+        """Start an empty log (a fresh stage run)."""
+        if self.enabled:
+            self.path.unlink(missing_ok=True)
+
+    def truncate_after(self, iteration: int) -> None:
+        """Keep only the records up to ``iteration`` (and those without one); drop torn lines. Atomic."""
+        if not (self.enabled and self.path.is_file()):
+            return
+        kept = [r for r in read_metrics(self.path) if int(r.get("iteration", 0) or 0) <= iteration]
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        tmp.write_text("".join(json.dumps(r, sort_keys=False) + "\n" for r in kept))
+        os.replace(tmp, self.path)
+
+
+def _records(text: str) -> list[dict[str, Any]]:
+    records = []
+    for line in text.splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:  # a line torn by a crash mid-write
+            continue
+        if isinstance(record, dict):
+            records.append(record)
+    return records
+
 
 def read_metrics(path: str | Path, event: str | None = None) -> list[dict[str, Any]]:
-    """Records of a metrics log (optionally of one event kind)."""
+    """Records of a metrics log (optionally of one event kind); torn lines are skipped."""
     path = Path(path)
     if not path.is_file():
         return []
-    records = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return [r for r in records if event is None or r.get("event") == event]
+    return [r for r in _records(path.read_text()) if event is None or r.get("event") == event]

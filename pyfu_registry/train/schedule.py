@@ -1,4 +1,5 @@
-"""Poly learning-rate schedule ``lr_i = lr_0 * (1 - i / i_max) ** power``, stepped per iteration."""
+"""Poly learning-rate schedule ``lr_i = lr_0 * (1 - i / i_max) ** power``, stepped per iteration
+(the usual reading of the paper's printed ``1 - (i / i_max) ** 0.9``; see docs/training.md)."""
 
 from __future__ import annotations
 
