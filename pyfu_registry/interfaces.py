@@ -105,7 +105,7 @@ class FusionBlock(Plugin[P]):
 
     def output_spec(self, params: P, input_spec: FusionBlockInput) -> FeatureSpec:
         """A fusion block keeps the grid and emits ``out_channels`` (override only to refuse)."""
-        return FeatureSpec(input_spec.out_channels, input_spec.features.stride)
+        return input_spec.expected_output()
 
     @abstractmethod
     def build(self, params: P, input_spec: FusionBlockInput) -> nn.Module:

@@ -20,6 +20,16 @@ def output_size(input_hw: Size, stride: Stride) -> Size:
     return (math.ceil(input_hw[0] / stride[0]), math.ceil(input_hw[1] / stride[1]))
 
 
+def implied_stride(input_hw: Size, output_hw: Size) -> str:
+    """The per-axis stride that gives ``output_hw`` over ``input_hw`` by the ceil rule, as ``2x4``
+    (an axis no integer stride explains reads as its ratio, e.g. ``2.5``), for messages."""
+    axes = []
+    for n, m in zip(input_hw, output_hw):
+        stride = math.ceil(n / m) if m >= 1 else 0
+        axes.append(str(stride) if stride and math.ceil(n / stride) == m else f"{n / m:.3g}" if m else "inf")
+    return "x".join(axes)
+
+
 @dataclass(frozen=True)
 class FeatureSpec:
     """One feature map: channel count and per-axis stride relative to a reference grid."""
@@ -72,6 +82,10 @@ class FusionBlockInput:
 
     features: FeatureSpec
     out_channels: int
+
+    def expected_output(self) -> FeatureSpec:
+        """What every fusion block must emit for this input: ``out_channels`` on the same grid."""
+        return FeatureSpec(self.out_channels, self.features.stride)
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,13 @@ import torch
 from pydantic import ValidationError
 from torch import nn
 
-from ..interfaces import KINDS, BackboneFeatures, Plugin, PluginParams
-from ..specs import BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec, Size
-from .inputs import (BATCH, InputSpec, declared_outputs, describe_input, example_inputs, first_samples,
-                     named_outputs, output_tensors)
+from ..contracts import (BACKBONE_KINDS, Breach, InputSpec, declared_outputs, named_outputs, output_breaches,
+                         spec_breaches)
+from ..interfaces import KINDS, Plugin, PluginParams
+from ..specs import BackboneSpec, FeatureSpec, HeadSpec, Size
+from ..train.freeze import apply_freeze, set_train_mode
+from .inputs import BATCH, describe_input, example_inputs, first_samples, output_tensors
 from .report import CheckResult
-
-BACKBONE_KINDS = ("lidar_backbone", "camera_backbone")
 #: Two eval forwards of one input must agree to this (CPU kernels are deterministic).
 REPEAT_ATOL = 1e-6
 #: Batch of one vs. sample 0 of a batch of two: kernels may block differently per batch size.
@@ -75,6 +75,10 @@ class Subject:
     def outputs(self, module: nn.Module, args: tuple[Any, ...]) -> dict[str, Any]:
         """Forward and name the results as the spec names them."""
         return named_outputs(self.kind, module(*args))
+
+    def breaches(self, result: Any, size: Size) -> list[Breach]:
+        """How a forward result for reference ``size`` breaks the kind's promise (the shared contract)."""
+        return output_breaches(self.kind, self.output_spec(), result, size, describe_input(self.input_spec, size), BATCH)
 
 
 @dataclass(frozen=True)
@@ -126,38 +130,8 @@ def _max_diff(a: torch.Tensor, b: torch.Tensor) -> float:
     return float((a.detach().double() - b.detach().double()).abs().max()) if a.numel() else 0.0
 
 
-def _shape_problems(subject: Subject, outputs: dict[str, Any], size: Size, batch: int) -> list[str]:
-    """Every way ``outputs`` differ from the declared specs for one input size."""
-    problems = []
-    declared = subject.declared
-    missing = [n for n in declared if n not in outputs]
-    extra = [n for n in outputs if n not in declared]
-    if missing or extra:
-        taps_declared = sum(n.startswith("pyramid") for n in declared)
-        taps_got = sum(n.startswith("pyramid") for n in outputs)
-        if taps_declared != taps_got:
-            problems.append(f"pyramid: declared {taps_declared} taps, got {taps_got}")
-    for name, spec in declared.items():
-        if name not in outputs:
-            continue
-        tensor = outputs[name]
-        if not isinstance(tensor, torch.Tensor):
-            problems.append(f"{name}: expected a tensor, got {type(tensor).__name__}")
-            continue
-        expected_hw = spec.size(size)
-        if tensor.dim() != 4:
-            problems.append(f"{name}: declared {spec} → B×C×H×W, got a {tensor.dim()}-d tensor {tuple(tensor.shape)}"
-                            f" for {describe_input(subject.input_spec, size)}")
-            continue
-        got_b, got_c, got_h, got_w = tensor.shape
-        if (got_c, got_h, got_w) != (spec.channels, *expected_hw):
-            problems.append(f"{name}: declared {spec} → {_hw(expected_hw)} for {describe_input(subject.input_spec, size)}, "
-                            f"got {got_c} channels {got_h}×{got_w}")
-        if got_b != batch:
-            problems.append(f"{name}: batch of {batch} in, batch of {got_b} out")
-        if not tensor.is_floating_point():
-            problems.append(f"{name}: expected a floating-point tensor, got {tensor.dtype}")
-    return problems
+def _joined(breaches: Iterable[Breach]) -> str:
+    return "; ".join(map(str, breaches))
 
 
 # -- static side ----------------------------------------------------------------------
@@ -179,35 +153,9 @@ def check_static_spec(subject: Subject) -> str:
     spec, again = subject.output_spec(), subject.output_spec()
     if spec != again:
         raise PromiseBroken(f"output_spec gave {spec} then {again} for the same input")
-    problems = []
-    if subject.kind in BACKBONE_KINDS:
-        assert isinstance(subject.input_spec, BackboneInput)
-        if not isinstance(spec, BackboneSpec):
-            raise PromiseBroken(f"a backbone's output_spec must return BackboneSpec, got {type(spec).__name__}")
-        if not spec.pyramid:
-            problems.append("pyramid: declares no encoder taps")
-        for i, (fine, coarse) in enumerate(zip(spec.pyramid, spec.pyramid[1:])):
-            if coarse.stride[0] < fine.stride[0] or coarse.stride[1] < fine.stride[1]:
-                problems.append(f"pyramid[{i + 1}]: stride {coarse.stride} is finer than pyramid[{i}] {fine.stride} "
-                                f"(taps go fine to coarse)")
-        if spec.logits.channels != subject.input_spec.num_classes:
-            problems.append(f"logits: declared {spec.logits.channels} channels for num_classes={subject.input_spec.num_classes}")
-    elif subject.kind == "fusion_block":
-        assert isinstance(subject.input_spec, FusionBlockInput)
-        expected = FeatureSpec(subject.input_spec.out_channels, subject.input_spec.features.stride)
-        if spec != expected:
-            problems.append(f"output: declared {spec} for input {subject.input_spec.features} → "
-                            f"{subject.input_spec.out_channels} channels; a fusion block keeps the grid and emits "
-                            f"out_channels ({expected})")
-    else:
-        assert isinstance(subject.input_spec, HeadInput)
-        if not isinstance(spec, HeadSpec):
-            raise PromiseBroken(f"a head's output_spec must return HeadSpec, got {type(spec).__name__}")
-        finest = subject.input_spec.pyramid[0].stride
-        if spec.features.stride != finest:
-            problems.append(f"features: declared stride {spec.features.stride}, the finest pyramid level has {finest}")
-    if problems:
-        raise PromiseBroken("; ".join(problems))
+    breaches = spec_breaches(subject.kind, spec, subject.input_spec)
+    if breaches:
+        raise PromiseBroken(_joined(breaches))
     return f"declares {', '.join(f'{n} {s}' for n, s in subject.declared.items())}"
 
 
@@ -217,26 +165,23 @@ def check_backbone_features(subject: Subject) -> str:
     module = subject.build().eval()
     with torch.no_grad():
         result = module(*subject.inputs())
-    if not isinstance(result, BackboneFeatures):
-        raise PromiseBroken(f"forward returned {type(result).__name__}; return "
-                            f"pyfu_registry.interfaces.BackboneFeatures(pyramid, final, logits)")
+    structure = [b for b in subject.breaches(result, subject.sizes[0]) if b.port in ("result", "pyramid")]
+    if structure:
+        raise PromiseBroken(_joined(structure))
     declared = sum(n.startswith("pyramid") for n in subject.declared)
-    if not isinstance(result.pyramid, tuple) or len(result.pyramid) != declared:
-        raise PromiseBroken(f"pyramid: declared {declared} taps, got {len(result.pyramid)} "
-                            f"({type(result.pyramid).__name__})")
     return f"BackboneFeatures with {declared} pyramid taps"
 
 
 @_check("output_shapes", "every output has the declared channels and ceil-rule size")
 def check_output_shapes(subject: Subject) -> str:
     module = subject.build().eval()
-    problems = []
+    breaches = []
     for size in subject.sizes:
         with torch.no_grad():
-            outputs = subject.outputs(module, subject.inputs(size))
-        problems += _shape_problems(subject, outputs, size, BATCH)
-    if problems:
-        raise PromiseBroken("; ".join(problems))
+            result = module(*subject.inputs(size))
+        breaches += [b for b in subject.breaches(result, size) if b.port != "result"]  # the type: backbone_features
+    if breaches:
+        raise PromiseBroken(_joined(breaches))
     cases = " and ".join(describe_input(subject.input_spec, s) for s in subject.sizes)
     return f"{len(subject.declared)} output(s) as declared for {cases}"
 
@@ -318,11 +263,10 @@ class _Host(nn.Module):
 def check_freeze(subject: Subject) -> str:
     module = subject.build()
     host = _Host(module)
-    # What the training engine does to a frozen backbone (train/freeze.py): the whole model
-    # goes to train mode, the frozen child back to eval with requires_grad off.
-    host.train()
-    module.requires_grad_(False)
-    module.eval()
+    # The training engine's own freezing (train/freeze.py): nothing of the host is trainable,
+    # so the whole model goes to train mode and the frozen child back to eval, without grad.
+    apply_freeze(host, trainable=())
+    set_train_mode(host, trainable=())
     before = {n: t.detach().clone() for n, t in module.state_dict().items()}
     outputs = output_tensors(module(*subject.inputs()))
     problems = []
@@ -380,8 +324,9 @@ def check_bf16_autocast(subject: Subject) -> str:
     module = subject.build().eval()
     size = subject.sizes[0]
     with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
-        outputs = subject.outputs(module, subject.inputs(size))
-    problems = _shape_problems(subject, outputs, size, BATCH)
+        result = module(*subject.inputs(size))
+    outputs = named_outputs(subject.kind, result)
+    problems = [str(b) for b in subject.breaches(result, size) if b.port != "result"]
     for name, tensor in outputs.items():
         if isinstance(tensor, torch.Tensor) and tensor.is_floating_point():
             bad = int((~tensor.float().isfinite()).sum())

@@ -10,15 +10,12 @@ on purpose: a module that floors instead of ceiling is off by one there.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Union
+from typing import Any
 
 import torch
 
-from ..interfaces import BackboneFeatures
-from ..specs import (BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec, Size,
-                     output_size)
-
-InputSpec = Union[BackboneInput, FusionBlockInput, HeadInput]
+from ..contracts import InputSpec
+from ..specs import BackboneInput, FeatureSpec, FusionBlockInput, HeadInput, Size, output_size
 
 #: Two reference sizes, both with odd sides; the second is small enough for stride 32.
 REFERENCE_SIZES: tuple[Size, ...] = ((33, 67), (20, 50))
@@ -73,31 +70,6 @@ def describe_input(input_spec: InputSpec, size: Size) -> str:
         levels = ", ".join(_hw(s.size(size)) for s in input_spec.pyramid)
         return f"crop {_hw(size)} (pyramid {levels})"
     return f"input {_hw(output_size(size, input_specs(input_spec)[0].stride))}"
-
-
-def declared_outputs(output_spec: BackboneSpec | FeatureSpec | HeadSpec) -> dict[str, FeatureSpec]:
-    """Every promised output by name: ``pyramid[i]``, ``final``, ``logits``; ``output``; ``features``."""
-    if isinstance(output_spec, BackboneSpec):
-        named = {f"pyramid[{i}]": s for i, s in enumerate(output_spec.pyramid)}
-        return {**named, "final": output_spec.final, "logits": output_spec.logits}
-    if isinstance(output_spec, HeadSpec):
-        return {"features": output_spec.features}
-    if isinstance(output_spec, FeatureSpec):
-        return {"output": output_spec}
-    raise TypeError(f"output_spec returned {type(output_spec).__name__}, not a pyfu_registry.specs spec")
-
-
-def named_outputs(kind: str, result: Any) -> dict[str, Any]:
-    """The forward result split into the names of :func:`declared_outputs` (values unchecked)."""
-    if kind in ("lidar_backbone", "camera_backbone"):
-        # Any (pyramid, final, logits) triple is read, so that a plain tuple fails only the
-        # check about the result type, not every check about the values.
-        if not (isinstance(result, (tuple, list)) and len(result) == len(BackboneFeatures._fields)
-                and isinstance(result[0], (tuple, list))):
-            raise TypeError(f"forward returned {type(result).__name__}, not BackboneFeatures(pyramid, final, logits)")
-        pyramid, final, logits = result
-        return {**{f"pyramid[{i}]": t for i, t in enumerate(pyramid)}, "final": final, "logits": logits}
-    return {"features" if kind == "head" else "output": result}
 
 
 def output_tensors(result: Any) -> list[torch.Tensor]:

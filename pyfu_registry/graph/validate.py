@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
+from ..contracts import spec_breaches
 from ..data.config import DATASET_NUM_CLASSES
 from ..errors import PluginError, Problem, RecipeError, SpecError
 from ..interfaces import KINDS, PluginParams
@@ -122,14 +123,20 @@ class _Validator:
         return ResolvedPlugin(path, info, params)
 
     def spec(self, resolved: ResolvedPlugin, input_spec: object) -> object | None:
+        """The plugin's declared output spec, or None (with problems) when it refuses or breaks its kind's promise."""
+        info = resolved.info
         try:
-            return resolved.info.plugin.output_spec(resolved.params, input_spec)  # type: ignore[attr-defined]
+            spec = info.plugin.output_spec(resolved.params, input_spec)  # type: ignore[attr-defined]
         except SpecError as error:
-            self.problem(resolved.path, f"{resolved.info.qualified_name} refuses its input {input_spec}: {error}")
+            self.problem(resolved.path, f"{info.qualified_name} refuses its input {input_spec}: {error}")
+            return None
         except Exception as error:  # noqa: BLE001 - a plugin's static side must not crash validation
-            self.problem(resolved.path, f"{resolved.info.qualified_name}.output_spec raised "
-                                        f"{type(error).__name__}: {error}")
-        return None
+            self.problem(resolved.path, f"{info.qualified_name}.output_spec raised {type(error).__name__}: {error}")
+            return None
+        breaches = spec_breaches(info.kind, spec, input_spec)  # type: ignore[arg-type]
+        for breach in breaches:
+            self.problem(resolved.path, f"{info.qualified_name} declares an output its kind does not allow: {breach}")
+        return None if breaches else spec
 
 
 def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, primary_on_grid: bool,
@@ -140,13 +147,7 @@ def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, pr
     if block is None:
         return None
     block_input = FusionBlockInput(FeatureSpec(primary.channels + channels, grid), channels)
-    out = v.spec(block, block_input)
-    if out is None:
-        return None
-    expected = FeatureSpec(channels, grid)
-    if out != expected:
-        v.problem(block_path, f"fusion block {block.info.qualified_name} promises {out} for input "
-                              f"{block_input.features}, but the fusion module needs {expected}")
+    if v.spec(block, block_input) is None:
         return None
     return FusionModulePlan(name, path, primary, primary_on_grid, secondary, secondary_is_camera, channels, grid,
                             block, block_input)
@@ -194,9 +195,6 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     lidar = v.resolve("lidar_backbone", model.lidar_backbone, "model.lidar_backbone")
     lidar_input = BackboneInput(graph_input.range_channels, model.num_classes)
     lidar_spec = v.spec(lidar, lidar_input) if lidar else None
-    if isinstance(lidar_spec, BackboneSpec) and lidar_spec.logits.channels != model.num_classes:
-        v.problem("model.lidar_backbone", f"{lidar.info.qualified_name} promises logits with {lidar_spec.logits.channels} "
-                                          f"classes, model.num_classes is {model.num_classes}")
 
     camera = camera_input = camera_spec = None
     if model.camera_backbone is not None:
@@ -263,10 +261,6 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
         plan.head_input = HeadInput(tuple(FeatureSpec(fusion.channels, g) for g in grids))
         head_spec = v.spec(head, plan.head_input)
         if not isinstance(head_spec, HeadSpec):
-            return
-        if head_spec.features.stride != grids[0]:
-            v.problem("model.head", f"{head.info.qualified_name} promises features {head_spec.features} but the finest "
-                                    f"fused level is at stride {list(grids[0])}")
             return
         plan.head_spec = head_spec
         features, finest = head_spec.features, grids[0]
