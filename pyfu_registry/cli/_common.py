@@ -18,6 +18,14 @@ def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
                         help="override a recipe value, e.g. --set model.fusion.channels=64 (repeatable)")
 
 
+def add_guard_argument(parser: argparse.ArgumentParser) -> None:
+    """``--guard MODE``: when the run-time guard checks plugin outputs (overrides ``model.guard``)."""
+    parser.add_argument("--guard", choices=["first", "always", "off"],
+                        help="check each plugin module's outputs against its declared spec on the first call and "
+                        "when the input size changes (first, the default), on every call (always), or never (off); "
+                        "overrides model.guard")
+
+
 def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
     """The options ``eval`` and ``predict`` share: checkpoint, split, batch size, camera."""
     parser.add_argument("--checkpoint", required=True, metavar="CKPT", help="checkpoint file or stage folder")
@@ -27,8 +35,9 @@ def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def recipe_from_args(args: argparse.Namespace) -> Recipe:
-    """Load the recipe named on the command line with its overrides."""
-    return load_recipe(args.recipe, args.overrides)
+    """Load the recipe named on the command line with its overrides (and ``--guard``, where offered)."""
+    guard = getattr(args, "guard", None)
+    return load_recipe(args.recipe, [*args.overrides, *([f"model.guard={guard}"] if guard else [])])
 
 
 def print_json(data: Any) -> None:

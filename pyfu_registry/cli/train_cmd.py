@@ -6,7 +6,7 @@ import argparse
 import os
 
 from ..errors import PyfuError
-from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+from ._common import add_guard_argument, add_recipe_arguments, format_table, print_json, recipe_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -21,6 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--stop-after", type=int, metavar="N",
                         help="stop after N iterations of this run, with a checkpoint (continue with --resume)")
     parser.add_argument("--json", action="store_true", help="print the stage results as JSON")
+    add_guard_argument(parser)
     parser.set_defaults(func=_train)
 
 

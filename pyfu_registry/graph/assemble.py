@@ -1,4 +1,8 @@
-"""Assemble the PyFu model from a validated :class:`GraphPlan` (plugins build their modules)."""
+"""Assemble the PyFu model from a validated :class:`GraphPlan` (plugins build their modules).
+
+Every plugin module gets the run-time guard (:mod:`.guard`) with the spec the plan holds for
+it, so each entry point that builds a model here checks the plugins' promises.
+"""
 
 from __future__ import annotations
 
@@ -6,21 +10,34 @@ import logging
 
 from torch import nn
 
+from ..contracts import OutputSpec
+from ..errors import PluginError
 from ..recipe.schema import BackboneRef, Recipe
 from ..registry import Registry
+from ..specs import Size
+from .guard import ContractGuard, attach_guard
 from .modules import FusionModule, FusionNetwork, PyFuModel, PyramidFusionBackbone
 from .validate import FusionModulePlan, GraphPlan, ResolvedPlugin, validate_recipe
 
 log = logging.getLogger(__name__)
 
 
-def _build(resolved: ResolvedPlugin, input_spec: object) -> nn.Module:
-    return resolved.info.plugin.build(resolved.params, input_spec)  # type: ignore[attr-defined]
+def _build(plan: GraphPlan, resolved: ResolvedPlugin, input_spec: object, spec: OutputSpec, input_name: str,
+           reference: Size | None = None) -> nn.Module:
+    """The plugin's module, guarded against its declared ``spec`` (over ``reference``, else its input)."""
+    module = resolved.info.plugin.build(resolved.params, input_spec)  # type: ignore[attr-defined]
+    if not isinstance(module, nn.Module):
+        raise PluginError(f"{resolved.info.qualified_name} ({resolved.path}): build() returned "
+                          f"{type(module).__name__}, not a torch.nn.Module")
+    guard = ContractGuard(resolved.info.kind, resolved.info.qualified_name, resolved.path, spec,
+                          plan.recipe.model.guard, reference, input_name)
+    return attach_guard(module, guard)
 
 
 def _fusion_module(plan: GraphPlan, module: FusionModulePlan) -> FusionModule:
+    block = _build(plan, module.block, module.block_input, module.block_input.expected_output(), "crop", plan.crop.size)
     return FusionModule(
-        block=_build(module.block, module.block_input), crop=plan.crop, grid_stride=module.grid_stride,
+        block=block, crop=plan.crop, grid_stride=module.grid_stride,
         secondary_channels=module.secondary.channels, channels=module.channels,
         primary_stride=None if module.primary_on_grid else module.primary.stride,
         secondary_stride=module.secondary.stride, secondary_is_camera=module.secondary_is_camera,
@@ -41,8 +58,8 @@ def assemble(plan: GraphPlan, load_checkpoints: bool = True) -> PyFuModel:
     """Build every module the plan names (weights are allocated here, not in validation) and
     load the local checkpoints the recipe names, unless ``load_checkpoints`` is False."""
     model_config = plan.recipe.model
-    lidar = _build(plan.lidar, plan.lidar_input)
-    camera = _build(plan.camera, plan.camera_input) if plan.camera else None
+    lidar = _build(plan, plan.lidar, plan.lidar_input, plan.lidar_spec, "range image")
+    camera = _build(plan, plan.camera, plan.camera_input, plan.camera_spec, "camera image") if plan.camera else None
     if load_checkpoints:
         _load_checkpoint(lidar, model_config.lidar_backbone.checkpoint, "lidar backbone")
         if camera is not None and isinstance(model_config.camera_backbone, BackboneRef):
@@ -52,7 +69,7 @@ def assemble(plan: GraphPlan, load_checkpoints: bool = True) -> PyFuModel:
         pfb = head = None
         if plan.levels:
             pfb = PyramidFusionBackbone([_fusion_module(plan, m) for m in plan.levels], plan.levels[0].channels)
-            head = _build(plan.head, plan.head_input)
+            head = _build(plan, plan.head, plan.head_input, plan.head_spec, "crop", plan.crop.size)
         late = [_fusion_module(plan, m) for m in plan.late]
         fusion_network = FusionNetwork(plan.crop, pfb, head, late, plan.classifier_input.channels, plan.num_classes)
     model = PyFuModel(lidar, camera, fusion_network, plan.crop, plan.variant)

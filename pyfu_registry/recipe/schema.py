@@ -6,7 +6,7 @@ pydantic model, so errors name the recipe path (``model.fusion.levels[1].block.p
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
@@ -72,7 +72,12 @@ class LateFusionConfig(Section):
 
 class ModelConfig(Section):
     """The PyFu graph. Absent parts give the ablations: no ``fusion`` and no ``head`` is the
-    lidar backbone alone, or late fusion only when ``late_fusion`` is given."""
+    lidar backbone alone, or late fusion only when ``late_fusion`` is given.
+
+    ``guard``: when the run-time guard compares each plugin module's outputs with its declared
+    spec: ``first`` (first forward and whenever the input size changes), ``always`` (every
+    call, for debugging) or ``off``.
+    """
 
     num_classes: int = Field(20, ge=2)
     lidar_backbone: BackboneRef
@@ -81,6 +86,13 @@ class ModelConfig(Section):
     head: PluginRef | None = None
     late_fusion: LateFusionConfig | None = None
     checkpoint: str | None = None
+    guard: Literal["first", "always", "off"] = "first"
+
+    @field_validator("guard", mode="before")
+    @classmethod
+    def _yaml_booleans(cls, value: Any) -> Any:
+        # YAML 1.1 reads a bare ``off`` / ``on`` as a boolean
+        return {False: "off", True: "first"}.get(value, value) if isinstance(value, bool) else value
 
 
 class Recipe(Section):

@@ -774,6 +774,10 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
         out = Path(out_dir or recipe.train.out_dir)
         model_factory = model_factory or default_model_factory
         data = data or DataHooks.default()
+        from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
+
+        preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
+                         ctx.device)
         results = []
         for index in indices:
             runner = StageRunner(recipe, index, out, ctx, resume=resume, stop_after=stop_after,

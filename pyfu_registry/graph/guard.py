@@ -1,0 +1,141 @@
+"""The run-time guard: a plugin's module keeps the spec its static side declared, or the run stops.
+
+The resolver attaches a :class:`ContractGuard` (a forward hook, so parameter names and
+checkpoints stay as they are) to every plugin module it builds. The guard compares the
+module's result with its declared spec through the kind's contract
+(:mod:`pyfu_registry.contracts`) on the first forward and whenever the input size changes
+(``model.guard: first``), on every call (``always``, for debugging) or never (``off``). A
+broken promise raises :class:`ContractBroken` before anything uses the wrong tensors.
+
+Under tracing (``torch.jit.trace``, ``torch.onnx.export``, ``torch.export``, ``torch.compile``,
+``torch.fx``) the guard does nothing, so exported graphs carry no checks.
+
+:func:`preflight` runs one batch through the whole model without gradient before training,
+so that a fusion block that breaks its promise is found before the lidar stage has trained.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import nn
+
+from ..contracts import OutputSpec, output_breaches
+from ..errors import PyfuError
+from ..specs import Size
+
+GUARD_MODES = ("first", "always", "off")
+
+
+class ContractBroken(PyfuError):
+    """A plugin's module returned something its declared spec does not allow."""
+
+
+def tracing() -> bool:
+    """True while torch traces, exports or compiles the model (the guard then stays out of the graph)."""
+    fx_tracing = getattr(getattr(torch.fx, "_symbolic_trace", None), "is_fx_symbolic_tracing", None)
+    return bool(torch.jit.is_tracing() or torch.compiler.is_compiling() or torch.compiler.is_exporting()
+                or (fx_tracing is not None and fx_tracing()))
+
+
+def _shapes(value: Any) -> tuple:
+    """Shapes of the tensors in a forward's arguments: the key of "the input size changed"."""
+    if isinstance(value, torch.Tensor):
+        return tuple(value.shape)
+    if isinstance(value, (tuple, list)):
+        return tuple(_shapes(v) for v in value)
+    return ()
+
+
+def _hw(size: Iterable[int]) -> str:
+    return "×".join(str(int(s)) for s in size)
+
+
+@dataclass
+class ContractGuard:
+    """Forward hook that checks one plugin module against its declared spec.
+
+    ``reference`` is the grid the spec's strides are relative to: None for a backbone (its own
+    input image), the overlap crop's size for a fusion block or a head.
+    """
+
+    kind: str
+    plugin: str
+    path: str
+    spec: OutputSpec
+    mode: str = "first"
+    reference: Size | None = None
+    input_name: str = "input"
+    checked: set[tuple] = field(default_factory=set)
+
+    def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
+        if self.mode == "off" or tracing():
+            return None
+        key = _shapes(args)
+        if self.mode == "first" and key in self.checked:
+            return None
+        first = args[0][0] if isinstance(args[0], (list, tuple)) else args[0]
+        reference = self.reference or tuple(first.shape[-2:])
+        context = f"{self.input_name} {_hw(reference)}"
+        if self.reference is not None:
+            context += f" (input {_hw(first.shape[-2:])})"
+        breaches = output_breaches(self.kind, self.spec, result, reference, context, int(first.shape[0]))
+        if breaches:
+            lines = "\n".join(f"- {b}" for b in breaches)
+            raise ContractBroken(
+                f"plugin {self.plugin} ({self.kind} at {self.path}) broke its declared output spec at run time:\n"
+                f"{lines}\n  hint: its output_spec and its module's forward disagree; "
+                f"`pyfu check-plugin {self.plugin}` shows every broken promise")
+        self.checked.add(key)
+        return None
+
+
+def attach_guard(module: nn.Module, guard: ContractGuard) -> nn.Module:
+    """``module`` with ``guard`` as a forward hook (none for mode ``off``); returns the module."""
+    if guard.mode not in GUARD_MODES:
+        raise ValueError(f"guard mode must be one of {GUARD_MODES}, got {guard.mode!r}")
+    if guard.mode != "off":
+        module.register_forward_hook(guard)
+    return module
+
+
+def guards(model: nn.Module) -> list[ContractGuard]:
+    """The guards attached to the modules of ``model``."""
+    return [h for m in model.modules() for h in m._forward_hooks.values() if isinstance(h, ContractGuard)]
+
+
+def preflight(model: nn.Module, batch: Mapping[str, Any]) -> None:
+    """One batch through the whole ``model`` in eval mode without gradient, every guard checking.
+
+    Nothing of the model changes: modes are restored, and eval mode leaves normalisation
+    statistics alone.
+    """
+    modes = {m: m.training for m in model.modules()}
+    model.eval()
+    try:
+        with torch.no_grad():
+            model(batch["range_image"], batch.get("camera_image"), batch.get("mapping"))
+    finally:
+        for module, training in modes.items():
+            module.training = training
+
+
+def preflight_recipe(recipe: Any, stage_names: Sequence[str], build_dataset: Callable[..., Any],
+                     collate: Callable[[list], dict], device: torch.device) -> None:
+    """Before training: build the recipe's model (no checkpoints) and :func:`preflight` it on the
+    first training sample; the whole graph when a fusion stage runs, else the lidar backbone."""
+    from .assemble import assemble
+    from .validate import validate_recipe
+
+    model = assemble(validate_recipe(recipe), load_checkpoints=False).to(device)
+    purpose = "fusion" if "fusion" in stage_names and model.fusion_network is not None else "lidar"
+    dataset = build_dataset(recipe.data, "train", purpose, None)
+    if len(dataset) == 0:
+        return
+    batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in collate([dataset[0]]).items()}
+    if purpose == "lidar":
+        batch = {"range_image": batch["range_image"]}
+    preflight(model, batch)
