@@ -629,7 +629,10 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
         model_factory = model_factory or default_model_factory
         data = data or DataSource.default()
-        # (issue 8's preflight(...) of the recipe and its inputs goes here, before the first stage)
+        from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
+
+        preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
+                         ctx.device)
         results = []
         for index in indices:
             place = stage_place(recipe, index, work_dir, store, ctx.device.type)
