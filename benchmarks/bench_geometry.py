@@ -1,7 +1,9 @@
 """Geometry / post-processing / evaluation timings on a synthetic HDL-64E-like scan (CPU).
 
 Run: ``.venv/bin/python benchmarks/bench_geometry.py [--points 120000] [--repeats 7] [--threads N]``.
-Prints the median wall time of each stage over the repeats.
+Prints the median wall time of each stage over the repeats; the spherical projection (ours, and
+the batched torch version on CPU) beside the reference algorithm (RangeNet++'s laserscan.py:
+argsort by range, then scatter), measured in the same run, after checking all three agree.
 """
 
 from __future__ import annotations
@@ -12,12 +14,14 @@ import numpy as np
 import torch
 
 from pyfu_registry.geometry import (
+    SphericalProjection,
     overlap_crop,
     pool_mapping,
     project_to_image,
     projection_mapping,
     spherical_projection,
 )
+from pyfu_registry.geometry.spherical_torch import spherical_projection_batched
 from pyfu_registry.metrics import ConfusionMatrix
 from pyfu_registry.postprocess import knn_refine
 from timing import median_time  # benchmarks/timing.py, beside this script
@@ -46,6 +50,38 @@ def synthetic_scan(num_points: int, seed: int = 0) -> np.ndarray:
     pts = np.stack([r * np.cos(elevation) * np.cos(azimuth), r * np.cos(elevation) * np.sin(azimuth),
                     r * np.sin(elevation), rng.random(azimuth.shape)], axis=1)
     return pts.astype(np.float32)
+
+
+def reference_projection(points: np.ndarray, remission: np.ndarray, height: int, width: int,
+                         fov_up: float, fov_down: float) -> dict[str, np.ndarray]:
+    """The reference algorithm as RangeNet++ runs it: per-point pixels, argsort by range, one
+    scatter per image in order of decreasing range (the last write, the closest point, wins)."""
+    up, down = fov_up / 180.0 * np.pi, fov_down / 180.0 * np.pi
+    fov = abs(down) + abs(up)
+    depth = np.linalg.norm(points, 2, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        yaw, pitch = -np.arctan2(points[:, 1], points[:, 0]), np.arcsin(points[:, 2] / depth)
+    px = np.clip(np.nan_to_num(np.floor(0.5 * (yaw / np.pi + 1.0) * width), nan=0.0), 0, width - 1).astype(np.int64)
+    py = np.clip(np.nan_to_num(np.floor((1.0 - (pitch + abs(down)) / fov) * height), nan=0.0), 0, height - 1).astype(np.int64)
+    order = np.argsort(depth)[::-1]
+    order = order[np.isfinite(depth[order]) & (depth[order] > 0)]
+    y, x = py[order], px[order]
+    images = {"range": np.full((height, width), -1, np.float32), "xyz": np.full((height, width, 3), -1, np.float32),
+              "remission": np.full((height, width), -1, np.float32), "index": np.full((height, width), -1, np.int64)}
+    images["range"][y, x] = depth[order]
+    images["xyz"][y, x] = points[order]
+    images["remission"][y, x] = remission[order]
+    images["index"][y, x] = order
+    return images
+
+
+def check_agreement(ours: SphericalProjection, reference: dict[str, np.ndarray], batched) -> None:
+    """Stop the benchmark unless the three projections are identical."""
+    pairs = [(ours.index_image, reference["index"]), (ours.range_image, reference["range"]),
+             (ours.xyz_image, reference["xyz"]), (ours.remission_image, reference["remission"]),
+             (batched.index_image[0].numpy(), reference["index"]), (batched.images[0].numpy(), ours.images)]
+    if not all(np.array_equal(a, b) for a, b in pairs):
+        raise SystemExit("projections disagree with the reference algorithm")
 
 
 def main() -> None:
@@ -83,9 +119,33 @@ def main() -> None:
         cm.update(pred, gt)
         return cm.iou(), cm.miou()
 
+    view = {"height": 64, "width": 2048, "fov_up": 3.0, "fov_down": -25.0}
+    batch = torch.from_numpy(scan)[None]
+    check_agreement(proj, reference_projection(pts, rem, **view), spherical_projection_batched(batch, **view))
+    t_ours = median_time(lambda: spherical_projection(pts, rem, **view), args.repeats)
+    t_reference = median_time(lambda: reference_projection(pts, rem, **view), args.repeats)
+    t_torch = median_time(lambda: spherical_projection_batched(batch, **view), args.repeats)
+    batch4 = batch.expand(4, -1, -1).contiguous()
+    t_torch4 = median_time(lambda: spherical_projection_batched(batch4, **view), args.repeats) / 4
     rows = [
-        ("spherical projection 64x2048", median_time(
-            lambda: spherical_projection(pts, rem, height=64, width=2048, fov_up=3.0, fov_down=-25.0), args.repeats)),
+        ("spherical projection 64x2048, reference algorithm (argsort + scatter)", t_reference),
+        (f"spherical projection 64x2048, ours (numpy, O(N) winners) [{t_ours / t_reference:.2f}x reference]",
+         t_ours),
+        (f"spherical projection 64x2048, torch batched CPU, batch 1 [{t_torch / t_reference:.2f}x reference]",
+         t_torch),
+        (f"spherical projection 64x2048, torch batched CPU, batch 4, per scan [{t_torch4 / t_reference:.2f}x]",
+         t_torch4),
+    ]
+    if torch.cuda.is_available():
+        batch_gpu = batch4.cuda()
+
+        def on_gpu():
+            spherical_projection_batched(batch_gpu, **view)
+            torch.cuda.synchronize()
+
+        rows.append(("spherical projection 64x2048, torch batched CUDA, batch 4, per scan",
+                     median_time(on_gpu, args.repeats) / 4))
+    rows += [
         (f"camera projection + mapping {crop.height}x{crop.width} + pool (2,4),(4,8),(8,16)",
          median_time(mapping_all_scales, args.repeats)),
         ("kNN post-processing (k=5, 5x5, CPU)", median_time(

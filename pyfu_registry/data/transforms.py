@@ -44,15 +44,13 @@ PAD_COLOUR = tuple(int(round(m * 255)) for m in IMAGENET_MEAN)
 def flip_projection(proj: SphericalProjection) -> SphericalProjection:
     """The projection of the left-right mirrored scan: columns reversed, ``y`` negated."""
     width = proj.width
-    xyz = proj.xyz_image[:, ::-1].copy()
-    xyz[..., 1] = np.where(proj.mask[:, ::-1], -xyz[..., 1], xyz[..., 1])
+    images = proj.images[:, :, ::-1].copy()
+    np.negative(images[2], out=images[2], where=proj.mask[:, ::-1])
     return replace(
         proj,
         proj_x=(width - 1 - proj.proj_x).astype(np.int64),
-        range_image=proj.range_image[:, ::-1].copy(),
         index_image=proj.index_image[:, ::-1].copy(),
-        xyz_image=xyz,
-        remission_image=proj.remission_image[:, ::-1].copy(),
+        images=images,
         mask=proj.mask[:, ::-1].copy(),
     )
 
