@@ -33,9 +33,11 @@ def projected_range(unproj_range: torch.Tensor, px: torch.Tensor, py: torch.Tens
     """Range image (``H x W``) of one scan from its points: the closest point's range per pixel
     (the projection's rule), ``-1`` where no point lands — what kNN refinement expects."""
     height, width = hw
-    flat = py.long() * width + px.long()
+    # Points without a range (origin; NaN / inf moved there at read time) claim no pixel.
+    has_range = unproj_range > 0
+    flat = (py.long() * width + px.long())[has_range]
     out = torch.full((height * width,), float("inf"), dtype=torch.float32, device=unproj_range.device)
-    out.scatter_reduce_(0, flat, unproj_range.float(), reduce="amin", include_self=True)
+    out.scatter_reduce_(0, flat, unproj_range[has_range].float(), reduce="amin", include_self=True)
     out[torch.isinf(out)] = -1.0
     return out.view(height, width)
 
@@ -117,6 +119,9 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
             else:
                 lidar_pts = lidar_rv[b][py, px]
                 fused_pts = None if fused_rv is None else fused_rv[b][py, px]
+            no_range = ur <= 0  # no pixel of their own: predicted unlabeled (docs/architecture.md)
+            lidar_pts = lidar_pts.masked_fill(no_range, 0)
+            fused_pts = None if fused_pts is None else fused_pts.masked_fill(no_range, 0)
             in_overlap = batch["point_in_fov"][b, :n] & point_in_crop(px, py, crop)
             yield ScanPrediction(batch["meta"][b], lidar_rv[b], None if fused_rv is None else fused_rv[b],
                                  lidar_pts, fused_pts, in_overlap, b, batch)

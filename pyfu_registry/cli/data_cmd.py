@@ -109,6 +109,8 @@ def run_synth(args: argparse.Namespace) -> int:
 
     if args.scans < 1 or args.beams < 2 or args.columns < 8:
         raise DataError("need --scans >= 1, --beams >= 2 and --columns >= 8")
+    if args.out.exists() and not args.out.is_dir():
+        raise DataError(f"{args.out}: --out names an existing file; give a folder (new or a data set's root)")
     config = SynthConfig(sequences=parse_sequences(args.sequences), scans=args.scans, seed=args.seed,
                          scanner=ScannerConfig(beams=args.beams, columns=args.columns), image_hw=args.image_size)
     total = len(config.sequences) * config.scans

@@ -3,7 +3,12 @@
 Same protocol as the SemanticKITTI dev kit's ``evaluate_semantics.py``: both label and
 prediction ids (lower 16 bits) go through the learning map, one confusion matrix is
 accumulated over every scan of the chosen sequences, ground-truth-ignored points are dropped.
-``--fov`` keeps only points that project into the camera image (the paper's overlap protocol).
+``--fov`` keeps only points that project into the camera image (the paper's overlap protocol);
+points with a NaN or infinite value in the scan are outside it.
+
+Label ids outside the learning map are refused by default, naming the file (a wrong label
+configuration would otherwise pass silently); ``--lenient`` counts them as unlabeled (0), which
+is what the dev kit's lookup table does.
 """
 
 from __future__ import annotations
@@ -36,16 +41,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="only points that project into the camera image (needs velodyne, calib.txt, image_2)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.add_argument("--config", default="semantic-kitti", help="label configuration name or YAML file")
+    parser.add_argument("--lenient", action="store_true",
+                        help="count label ids outside the learning map as unlabeled (0), as the dev kit does, "
+                        "instead of refusing the file (default: refuse)")
     parser.set_defaults(func=run)
 
 
 def image_size(path: Path) -> tuple[int, int]:
     """``(height, width)`` of an image, from the PNG header when possible (no decoding)."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(24)
-    except FileNotFoundError:
-        raise DataError(f"{path}: image file is missing (needed for --fov)") from None
+    from ..data._io import file_problem
+
+    problem = file_problem(path, "image file (needed for --fov)")
+    if problem:
+        raise DataError(problem)
+    with open(path, "rb") as handle:
+        head = handle.read(24)
     if head[:8] == _PNG_SIGNATURE and head[12:16] == b"IHDR":
         width, height = struct.unpack(">II", head[16:24])
         return int(height), int(width)
@@ -64,7 +74,7 @@ def _label_files(folder: Path, what: str) -> dict[str, Path]:
 
 
 def _fov_mask(dataset: Path, sequence: str, frame: str, count: int, label_path: Path, calib) -> np.ndarray:
-    from ..data.semantic_kitti import read_scan
+    from ..data.semantic_kitti import non_finite_points, read_scan
     from ..geometry.camera import project_to_image
 
     seq = dataset / "sequences" / sequence
@@ -74,13 +84,17 @@ def _fov_mask(dataset: Path, sequence: str, frame: str, count: int, label_path: 
         raise DataError(f"{label_path}: {count} labels for a scan of {points.shape[0]} points ({scan_path})")
     hw = image_size(seq / "image_2" / f"{frame}.png")
     _, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, hw)
-    return in_view
+    return in_view & ~non_finite_points(points, scan_path, "they are outside the camera's field of view")
 
 
 def evaluate(
-    dataset: Path, predictions: Path, sequences: list[str], *, fov: bool = False, config: str = "semantic-kitti"
+    dataset: Path, predictions: Path, sequences: list[str], *, fov: bool = False, config: str = "semantic-kitti",
+    lenient: bool = False,
 ) -> dict:
-    """Evaluate and return ``{"miou", "iou": {name: value}, "accuracy", "scans", "points"}``."""
+    """Evaluate and return ``{"miou", "iou": {name: value}, "accuracy", "scans", "points"}``.
+
+    ``lenient``: ids outside the learning map count as unlabeled (0), as in the dev kit.
+    """
     from ..data.label_config import load_label_config
     from ..data.semantic_kitti import read_label
     from ..geometry.calibration import load_kitti_calib
@@ -108,8 +122,8 @@ def evaluate(
             if pred_raw.shape[0] != gt_raw.shape[0]:
                 raise DataError(f"{pred_path}: {pred_raw.shape[0]} predictions for {gt_raw.shape[0]} labels "
                                 f"in {label_path}")
-            gt = label_config.map_labels(gt_raw, source=label_path, strict=True)
-            pred = label_config.map_labels(pred_raw, source=pred_path, strict=True)
+            gt = label_config.map_labels(gt_raw, source=label_path, strict=not lenient)
+            pred = label_config.map_labels(pred_raw, source=pred_path, strict=not lenient)
             if fov:
                 keep = _fov_mask(dataset, sequence, frame, gt.shape[0], label_path, calib)
                 gt, pred = gt[keep], pred[keep]
@@ -128,7 +142,8 @@ def evaluate(
 
 def run(args: argparse.Namespace) -> int:
     """Run ``eval-labels``: print a per-class table (or JSON)."""
-    result = evaluate(args.dataset, args.predictions, list(args.sequences), fov=args.fov, config=args.config)
+    result = evaluate(args.dataset, args.predictions, list(args.sequences), fov=args.fov, config=args.config,
+                      lenient=args.lenient)
     if args.json:
         print(json.dumps({k: result[k] for k in ("miou", "iou", "accuracy", "scans")}, indent=2))
         return 0

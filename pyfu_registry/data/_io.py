@@ -1,4 +1,5 @@
-"""Atomic file writes: write to a temporary file in the target folder, then rename over it."""
+"""File helpers: atomic writes (a temporary file in the target folder, then a rename) and reads
+that name the file at fault (missing, a directory, undecodable)."""
 
 from __future__ import annotations
 
@@ -32,6 +33,33 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise
 
 
+def file_problem(path: str | Path, what: str) -> str | None:
+    """Why ``path`` cannot be read as ``what`` (missing, or a directory), as a message naming it; None if it can."""
+    path = Path(path)
+    if path.is_file():
+        return None
+    if path.is_dir():
+        return f"{path}: {what} is a directory, not a file"
+    return f"{path}: {what} is missing"
+
+
+def require_file(path: str | Path, what: str) -> Path:
+    """``path`` if it is a readable file, else a :class:`DataError` naming it."""
+    message = file_problem(path, what)
+    if message is not None:
+        raise DataError(message)
+    return Path(path)
+
+
+def read_file_bytes(path: str | Path, what: str) -> bytes:
+    """The bytes of ``path``; missing, a directory or unreadable is a :class:`DataError` naming it."""
+    path = require_file(path, what)
+    try:
+        return path.read_bytes()
+    except OSError as error:
+        raise DataError(f"{path}: {what} cannot be read ({error.strerror or error})") from None
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
@@ -53,9 +81,7 @@ def write_image_atomic(path: str | Path, image: np.ndarray) -> None:
 
 def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
     """Read an image with OpenCV; a missing or unreadable file is a :class:`DataError` naming it."""
-    path = Path(path)
-    if not path.is_file():
-        raise DataError(f"{path}: image file is missing")
+    path = require_file(path, "image file")
     image = cv2.imread(str(path), flags)
     if image is None:
         raise DataError(f"{path}: image file cannot be decoded")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -37,6 +38,8 @@ class RangeImageConfig(Section):
             raise ValueError("fov_up_deg must be above fov_down_deg")
         if (self.means is None) != (self.stds is None):
             raise ValueError("give both means and stds, or neither")
+        if self.means is not None and not all(math.isfinite(v) for v in (*self.means, *self.stds)):
+            raise ValueError("means and stds must be finite numbers")
         if self.stds is not None and min(self.stds) <= 0:
             raise ValueError("stds must be positive")
         return self

@@ -35,10 +35,12 @@ from ..geometry.spherical import (
 )
 from ..specs import Crop
 from . import kitti_semantic, pandaset
-from ._io import read_image, read_rgb
+from ._io import file_problem, read_image, read_rgb, require_file
 from .config import DataConfig
 from .label_config import DATASET_LABEL_CONFIG, LabelConfig, load_label_config
-from .semantic_kitti import POINT_BYTES, FramePaths, list_frames, read_label, read_scan
+from .semantic_kitti import (
+    POINT_BYTES, FramePaths, list_frames, non_finite_points, read_label, read_scan, sequence_dir,
+)
 from .synthetic.writer import read_stats
 from .transforms import (
     augment_camera, augment_options, fit_camera, flip_camera, flip_projection, normalise_camera, random_range_crop,
@@ -80,26 +82,53 @@ class _Frame:
 
 
 class _KittiLayoutSource:
-    """Frames of a SemanticKITTI-layout root (SemanticKITTI and synthetic)."""
+    """Frames of a SemanticKITTI-layout root (SemanticKITTI and synthetic).
 
-    def __init__(self, root: Path, sequences: Sequence[str], labels: LabelConfig, camera: bool) -> None:
-        self.root, self.labels, self.camera = root, labels, camera
-        self.frames: list[FramePaths] = [f for seq in sequences for f in list_frames(root, seq)]
+    ``require_labels`` (training splits) refuses a sequence without its ``labels/`` folder and
+    a frame without its label file; otherwise a frame without labels reads as unlabelled (0).
+    """
+
+    def __init__(self, root: Path, sequences: Sequence[str], labels: LabelConfig, camera: bool,
+                 require_labels: bool = False) -> None:
+        self.root, self.labels, self.camera, self.require_labels = root, labels, camera, require_labels
+        self.frames: list[FramePaths] = []
         self._calib: dict[str, Any] = {}
+        empty = []
+        for seq in sequences:
+            found = list_frames(root, seq)
+            if not found:
+                empty.append(str(sequence_dir(root, seq) / "velodyne"))
+            if require_labels and not (sequence_dir(root, seq) / "labels").is_dir():
+                raise DataError(f"{sequence_dir(root, seq) / 'labels'}: label folder of training sequence {seq} "
+                                "is missing; training needs labels (without them every loss would be 0)")
+            self.frames += found
+        _report_empty_folders(empty, "*.bin scans", bool(self.frames))
 
     def problem(self, frame: FramePaths) -> str | None:
         """Cheap checks from file sizes and existence; a message naming the file, or None."""
+        message = file_problem(frame.scan, "scan file")
+        if message:
+            return message
         size = frame.scan.stat().st_size
         if size % POINT_BYTES:
             return f"{frame.scan}: size {size} bytes is not a multiple of {POINT_BYTES} (truncated scan?)"
-        if frame.label.exists() and frame.label.stat().st_size != size // POINT_BYTES * 4:
-            return f"{frame.label}: {frame.label.stat().st_size // 4} labels for a scan of {size // POINT_BYTES} points"
-        if self.camera:
-            if not frame.calib.is_file():
-                return f"{frame.calib}: calibration file is missing"
-            if not frame.image.is_file():
-                return f"{frame.image}: camera image is missing"
+        if frame.label.exists() or self.require_labels:
+            message = file_problem(frame.label, "label file")
+            if message:
+                return message
+            if frame.label.stat().st_size != size // POINT_BYTES * 4:
+                return f"{frame.label}: {frame.label.stat().st_size // 4} labels for a scan of {size // POINT_BYTES} points"
+        # The camera's files are needed for fusion samples; lidar samples use them when present.
+        for path, what in ((frame.calib, "calibration file"), (frame.image, "camera image")):
+            if self.camera or path.exists():
+                message = file_problem(path, what)
+                if message:
+                    return message
         return None
+
+    def is_empty(self, frame: FramePaths) -> bool:
+        """A scan of zero points (valid in the KITTI layout)."""
+        return frame.scan.stat().st_size == 0
 
     def calib(self, frame: FramePaths):
         if frame.sequence not in self._calib:
@@ -131,7 +160,7 @@ class _KittiLayoutSource:
 
 def _png_size(path: Path) -> tuple[int, int]:
     """``(height, width)`` from a PNG's header."""
-    with open(path, "rb") as handle:
+    with open(require_file(path, "camera image"), "rb") as handle:
         header = handle.read(24)
     if len(header) < 24 or header[:8] != b"\x89PNG\r\n\x1a\n":
         raise DataError(f"{path}: not a PNG image")
@@ -143,15 +172,27 @@ class _PandaSetSource:
 
     def __init__(self, root: Path, sequences: Sequence[str], labels: LabelConfig, camera: bool, camera_name: str) -> None:
         self.root, self.labels, self.camera, self.camera_name = root, labels, camera, camera_name
-        self.frames = [(str(seq), i) for seq in sequences for i in pandaset.list_frames(root / str(seq))]
+        self.frames: list[tuple[str, int]] = []
+        empty = []
+        for seq in sequences:
+            found = [(str(seq), i) for i in pandaset.list_frames(root / str(seq))]
+            if not found:
+                empty.append(str(root / str(seq) / "lidar"))
+            self.frames += found
+        _report_empty_folders(empty, "*.pkl.gz sweeps", bool(self.frames))
 
     def problem(self, frame: tuple[str, int]) -> str | None:
         files = pandaset.frame_files(self.root / frame[0], frame[1], self.camera_name)
         needed = ["lidar", "lidar_poses", "semseg"] + (["image", "intrinsics", "camera_poses"] if self.camera else [])
         for key in needed:
-            if not files[key].is_file():
-                return f"{files[key]}: file is missing"
+            message = file_problem(files[key], "file")
+            if message:
+                return message
         return None
+
+    def is_empty(self, frame: tuple[str, int]) -> bool:
+        """PandaSet sweeps are never read empty from their sizes (gzip); an empty one loads as 0 points."""
+        return False
 
     def load(self, index: int) -> _Frame:
         seq, i = self.frames[index]
@@ -167,6 +208,16 @@ class _PandaSetSource:
         return _Frame(data.points, labels, data.image, data.pixels_uv, data.in_view, meta)
 
 
+def _report_empty_folders(empty: list[str], what: str, any_found: bool) -> None:
+    """No scans at all is a :class:`DataError` naming the folders; some empty folders, a warning."""
+    if not empty:
+        return
+    message = f"no {what} in {', '.join(empty)}"
+    if not any_found:
+        raise DataError(message)
+    warnings.warn(message, stacklevel=3)
+
+
 def _checked(items: list, problem, skip: bool, what: str) -> list:
     """Keep the items without a problem; raise on the first problem unless ``skip``."""
     kept, bad = [], []
@@ -179,8 +230,42 @@ def _checked(items: list, problem, skip: bool, what: str) -> list:
         else:
             raise DataError(message)
     if bad:
+        if not kept:
+            raise DataError(f"all {len(items)} {what} sample(s) are bad (data.skip_bad_samples); first: {bad[0]}")
         warnings.warn(f"skipped {len(bad)} bad {what} sample(s) of {len(items)}; first: {bad[0]}", stacklevel=3)
     return kept
+
+
+def _without_empty_scans(frames: list, is_empty, what: str) -> list:
+    """Training batches skip zero-point scans (valid data, but nothing to learn), with one warning."""
+    kept = [f for f in frames if not is_empty(f)]
+    if len(kept) < len(frames):
+        first = next(f for f in frames if is_empty(f))
+        name = getattr(first, "scan", first)
+        if not kept:
+            raise DataError(f"every scan of the {what} training split has 0 points (first: {name})")
+        warnings.warn(f"skipped {len(frames) - len(kept)} empty scan(s) (0 points) of the {what} training split; "
+                      f"first: {name}", stacklevel=3)
+    return kept
+
+
+def _usable(frame: _Frame) -> _Frame:
+    """The read-time rule for points with a NaN or infinite coordinate or remission: they move to
+    the origin (so, like any point without a range, they claim no range-view pixel), get label 0
+    (not trained on, not counted in metrics) and are out of the camera's view; one warning per
+    scan names the file. Predictions give every point without a range label 0."""
+    bad = non_finite_points(frame.points, frame.meta["scan"], "they claim no range-view pixel, are ignored in "
+                            "training and metrics, and are predicted as unlabeled (0)")
+    if not bad.any():
+        return frame
+    points = frame.points.copy()
+    points[bad] = 0.0
+    labels = np.where(bad, 0, frame.labels)
+    uv, in_view = frame.pixels_uv, frame.in_view
+    if in_view is not None:
+        in_view = in_view & ~bad
+        uv = np.where(bad[:, None], np.nan, uv)
+    return replace(frame, points=points, labels=labels, pixels_uv=uv, in_view=in_view)
 
 
 class FusionDataset(Dataset):
@@ -197,7 +282,7 @@ class FusionDataset(Dataset):
     """
 
     def __init__(self, config: DataConfig, sequences: Sequence[str], purpose: str = "fusion",
-                 augment: Mapping | None = None, root: str | Path | None = None) -> None:
+                 augment: Mapping | None = None, root: str | Path | None = None, training: bool = False) -> None:
         if purpose not in ("fusion", "lidar"):
             raise ValueError(f"FusionDataset purpose must be 'fusion' or 'lidar', got {purpose!r}")
         self.config, self.purpose = config, purpose
@@ -212,8 +297,10 @@ class FusionDataset(Dataset):
         if config.dataset == "pandaset":
             self.source: Any = _PandaSetSource(self.root, sequences, self.labels, camera, config.camera_name)
         else:
-            self.source = _KittiLayoutSource(self.root, sequences, self.labels, camera)
+            self.source = _KittiLayoutSource(self.root, sequences, self.labels, camera, require_labels=training)
         self.source.frames = _checked(self.source.frames, self.source.problem, config.skip_bad_samples, config.dataset)
+        if training:
+            self.source.frames = _without_empty_scans(self.source.frames, self.source.is_empty, config.dataset)
         self.means, self.stds = normalisation(config)
         self.crop: Crop = config.overlap.crop()
         ri = config.range_image
@@ -230,7 +317,7 @@ class FusionDataset(Dataset):
                                     fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        frame = self.source.load(index)
+        frame = _usable(self.source.load(index))
         rng = _rng() if (self.augment["flip"] or self.augment["crop"]) else None
         proj = self.project(frame.points)
         image, uv, in_view = frame.image, frame.pixels_uv, frame.in_view
@@ -245,7 +332,8 @@ class FusionDataset(Dataset):
             proj = flip_projection(proj)
             if image is not None:
                 image, uv, _ = flip_camera(image, uv)
-        range_labels = np.where(proj.mask, frame.labels[np.maximum(proj.index_image, 0)], 0)
+        # Empty pixels (index -1) read the appended 0: no special case for a scan of 0 points.
+        range_labels = np.append(frame.labels, 0)[proj.index_image]
         range_image = normalise_range_image(proj, self.means, self.stds)
         proj_x, proj_y = proj.proj_x, proj.proj_y
         point_labels = frame.labels
@@ -374,4 +462,4 @@ def build_dataset(data_config: DataConfig, split: str, purpose: str, augment: Ma
     if purpose == "camera":
         return CameraDataset(data_config, split, augment)
     sequences = data_config.train_sequences if split == "train" else data_config.valid_sequences
-    return FusionDataset(data_config, sequences, purpose, augment)
+    return FusionDataset(data_config, sequences, purpose, augment, training=split == "train")

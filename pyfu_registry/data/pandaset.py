@@ -23,7 +23,7 @@ import pandas as pd
 
 from ..errors import DataError
 from ..geometry.pandaset_geometry import sensor_to_camera_pixels, world_to_sensor
-from ._io import read_rgb
+from ._io import read_rgb, require_file
 
 PANDAR64 = 0
 PANDAR_GT = 1
@@ -34,8 +34,7 @@ PANDAR64_RANGE_IMAGE = {"height": 64, "width": 1800, "fov_up_deg": 15.0, "fov_do
 def _read_pickle(path: Path) -> pd.DataFrame:
     """One of PandaSet's gzipped DataFrame pickles. PandaSet ships its point clouds and labels
     as pickles, and unpickling runs code: read only copies of PandaSet you trust."""
-    if not path.is_file():
-        raise DataError(f"{path}: file is missing")
+    require_file(path, "file")
     try:
         frame = pd.read_pickle(path, compression="gzip")
     except Exception as error:  # corrupt gzip / pickle: many exception types, all a bad file
@@ -46,8 +45,7 @@ def _read_pickle(path: Path) -> pd.DataFrame:
 
 
 def _read_json(path: Path):
-    if not path.is_file():
-        raise DataError(f"{path}: file is missing")
+    require_file(path, "file")
     try:
         return json.loads(path.read_text())
     except (ValueError, OSError) as error:

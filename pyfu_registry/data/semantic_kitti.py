@@ -7,13 +7,14 @@ Calibration and poses are parsed by :mod:`pyfu_registry.geometry.calibration`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import DataError
-from ._io import write_bytes_atomic
+from ._io import read_file_bytes, write_bytes_atomic
 from .label_config import LabelConfig, load_label_config
 
 #: The data set's standard split (sequence names).
@@ -67,14 +68,20 @@ def list_frames(root: str | Path, sequence: str) -> list[FramePaths]:
 
 def read_scan(path: str | Path) -> np.ndarray:
     """Read a ``.bin`` scan as ``N×4`` float32 (x, y, z, remission), sensor frame, metres."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: scan file is missing") from None
+    data = read_file_bytes(path, "scan file")
     if len(data) % POINT_BYTES:
         raise DataError(f"{path}: size {len(data)} bytes is not a multiple of {POINT_BYTES} (truncated scan?)")
     return np.frombuffer(data, dtype="<f4").reshape(-1, 4).copy()
+
+
+def non_finite_points(points: np.ndarray, source: str | Path, consequence: str) -> np.ndarray:
+    """Rows of ``points`` with a NaN or infinite value (bool ``N``); when there are any, one
+    warning names ``source`` and says what happens to them (``consequence``)."""
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        warnings.warn(f"{source}: {int(bad.sum())} of {len(bad)} point(s) have a NaN or infinite coordinate or "
+                      f"remission; {consequence}", stacklevel=3)
+    return bad
 
 
 def write_scan(path: str | Path, points: np.ndarray) -> None:
@@ -90,11 +97,7 @@ def read_label(path: str | Path, expected_count: int | None = None) -> tuple[np.
 
     ``expected_count`` (the scan's point count) is checked; a mismatch names the file.
     """
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise DataError(f"{path}: label file is missing") from None
+    data = read_file_bytes(path, "label file")
     if len(data) % 4:
         raise DataError(f"{path}: size {len(data)} bytes is not a multiple of 4 (truncated labels?)")
     values = np.frombuffer(data, dtype="<u4")

@@ -15,6 +15,7 @@ any number of worker processes.
 from __future__ import annotations
 
 import json
+import math
 import zlib
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -26,7 +27,7 @@ import numpy as np
 
 from ...errors import DataError
 from ...geometry.calibration import write_kitti_calib, write_poses
-from .._io import atomic_path, write_image_atomic, write_text_atomic
+from .._io import atomic_path, read_file_bytes, write_image_atomic, write_text_atomic
 from ..semantic_kitti import frame_paths, sequence_dir, write_label, write_scan
 from .camera import kitti_like_calibration, render
 from .lidar import ScannerConfig, scan
@@ -162,17 +163,30 @@ def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, ove
 
 
 def read_stats(root: str | Path) -> dict | None:
-    """``ROOT/stats.json`` if present (normalisation written by ``pyfu data synth``), else None."""
+    """``ROOT/stats.json`` if present (normalisation written by ``pyfu data synth``), else None.
+
+    Checked on load: ``means`` and ``stds`` hold one finite number per channel (range, x, y, z,
+    remission) and every std is positive, so a bad file fails here, naming itself, rather than
+    as a NaN loss later.
+    """
     path = Path(root) / STATS_FILE
-    if not path.is_file():
+    if not path.exists():
         return None
     try:
-        stats = json.loads(path.read_text())
-        if len(stats["means"]) != 5 or len(stats["stds"]) != 5:
-            raise ValueError("means and stds need 5 values")
-        return stats
-    except (ValueError, KeyError, TypeError) as error:
-        raise DataError(f"{path}: unreadable normalisation statistics ({error})") from None
+        stats = json.loads(read_file_bytes(path, "normalisation statistics"))
+    except ValueError as error:
+        raise DataError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(stats, dict):
+        raise DataError(f"{path}: expected an object with means and stds")
+    for key in ("means", "stds"):
+        values = stats.get(key)
+        if not isinstance(values, list) or len(values) != 5:
+            raise DataError(f"{path}: {key} must be a list of 5 numbers (range, x, y, z, remission), got {values!r}")
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in values):
+            raise DataError(f"{path}: {key} must be finite numbers, got {values!r}")
+    if min(stats["stds"]) <= 0:
+        raise DataError(f"{path}: stds must be positive (a std of 0 divides by zero), got {stats['stds']!r}")
+    return stats
 
 
 def parse_sequences(text: str | Sequence[str]) -> tuple[str, ...]:
