@@ -49,28 +49,37 @@ def _meta_forward(plugin, raw: dict, input_spec: BackboneInput, sizes) -> nn.Mod
 
 
 def test_efficientps_rv_full_size_spec_and_params() -> None:
+    """Paper §III-A: stages 3, 4, 6 (Table 1 numbering) = features[2], [3], [5]; stages 7-9 removed;
+    the stem and features[2] (the first two downsamplings) stride (1, 2)."""
     plugin = EfficientPSRangeView()
     module = _meta_forward(plugin, {}, LIDAR, [(64, 2048), (31, 97), (64, 1800)])
     spec = plugin.output_spec(plugin.parse_params({}), LIDAR)
-    assert [(p.channels, p.stride) for p in spec.pyramid] == [(40, (2, 8)), (80, (4, 16)), (192, (8, 32))]
-    assert spec.final.channels == 3 * 128 and spec.final.stride == (2, 8)
+    assert [(p.channels, p.stride) for p in spec.pyramid] == [(24, (1, 4)), (40, (2, 8)), (112, (4, 16))]
+    assert spec.final.channels == 3 * 128 and spec.final.stride == (1, 4)
     with torch.device("meta"):
-        reference = torchvision.models.efficientnet_b1(weights=None).features[:7]
+        reference = torchvision.models.efficientnet_b1(weights=None).features[:6]
     stem = reference[0][0]
-    # Stages 0..6 of torchvision's B1, plus the two extra stem input channels.
+    # features[0..5] of torchvision's B1 (stages 1-6), plus the two extra stem input channels.
     assert _params(module.encoder) == _params(reference) + stem.out_channels * 2 * 3 * 3
     features = module.encoder.model.features
-    assert len(features) == 7
+    assert len(features) == 6
     assert features[0][0].stride == (1, 2) and features[0][0].in_channels == 5
     strided = [m.stride for m in features[2][0].modules() if isinstance(m, nn.Conv2d) and max(m.stride) > 1]
     assert strided == [(1, 2)]
+    strided = [m.stride for m in features[3][0].modules() if isinstance(m, nn.Conv2d) and max(m.stride) > 1]
+    assert strided == [(2, 2)]
+    # A 3-level FPN and a head with one DPC (the removed level's DPC removed).
+    assert len(module.fpn.outputs) == 3
+    assert [type(e).__name__ for e in module.head.extractors] == ["LSFE", "LSFE", "DPC"]
 
 
 def test_efficientps_full_size_spec_and_params() -> None:
+    """EfficientPS with B5: FPN on stages 3, 4, 6, 9 (features[2], [3], [5], [8]); the PFB gets
+    stages 3, 4, 6 (40, 64, 176 channels at strides 4, 8, 16)."""
     plugin = EfficientPS()
     module = _meta_forward(plugin, {}, CAMERA, [(376, 1241), (31, 97)])
     spec = plugin.output_spec(plugin.parse_params({}), CAMERA)
-    assert [(p.channels, p.stride) for p in spec.pyramid] == [(64, (8, 8)), (128, (16, 16)), (304, (32, 32))]
+    assert [(p.channels, p.stride) for p in spec.pyramid] == [(40, (4, 4)), (64, (8, 8)), (176, (16, 16))]
     assert (spec.final.channels, spec.final.stride) == (512, (4, 4))
     with torch.device("meta"):
         reference = torchvision.models.efficientnet_b5(weights=None).features
@@ -79,7 +88,7 @@ def test_efficientps_full_size_spec_and_params() -> None:
     assert (bn.eps, bn.momentum) == (1e-3, 0.01)  # as torchvision builds B5
     down = plugin.parse_params({"extra_downsample": True})
     _meta_forward(plugin, {"extra_downsample": True}, CAMERA, [(1080, 1920), (31, 97)])
-    assert plugin.output_spec(down, CAMERA).pyramid[0].stride == (16, 16)
+    assert plugin.output_spec(down, CAMERA).pyramid[0].stride == (8, 8)
 
 
 def test_pspnet_full_size_spec_and_params() -> None:
@@ -103,7 +112,7 @@ def test_pspnet_full_size_spec_and_params() -> None:
 
 def test_cumulative_strides_horizontal_only() -> None:
     b1 = [2, 1, 2, 2, 2, 1, 2, 1, 1]  # stem, seven MBConv stages, 1x1 conv
-    assert cumulative_strides(b1, 2)[3:7] == [(2, 8), (4, 16), (4, 16), (8, 32)]
+    assert cumulative_strides(b1, 2)[2:6] == [(1, 4), (2, 8), (4, 16), (4, 16)]
     assert cumulative_strides(b1, 0)[6] == (32, 32)
     assert [s.stride for s in efficientnet_stages(1.0, 1.1, 2)] == cumulative_strides(b1, 2)
 

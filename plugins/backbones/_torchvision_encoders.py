@@ -8,10 +8,12 @@ key ``K`` lives at ``<encoder path>.model.K`` (what :mod:`pyfu_registry.weights`
 
 Stage numbering (written once, used by all plugins):
 
-* EfficientNet: stage ``i`` is torchvision ``features[i]``: stage 0 the 3x3 stem, stages 1..7
-  the seven MBConv stages, stage 8 the final 1x1 convolution. (The EfficientNet paper's
-  Table 1 counts from 1 with the stem as stage 1, so its stage ``i + 1`` is our stage ``i``.)
-  Downsampling layers of the B-family: stem, and the first block of stages 2, 3, 4 and 6.
+* EfficientNet: the helpers index torchvision's ``features[i]``: ``features[0]`` the 3x3 stem,
+  ``[1]..[7]`` the seven MBConv stages, ``[8]`` the final 1x1 convolution. The paper (and
+  EfficientPS, and DESIGN) count stages as the EfficientNet paper's Table 1, from 1 with the
+  stem as stage 1: paper stage ``s`` is ``features[s - 1]`` (its stage 9 also holds the
+  pooling and classifier, which the encoders drop). Downsampling layers of the B-family: the
+  stem, and the first block of ``features[2]``, ``[3]``, ``[4]`` and ``[6]``.
 * ResNet: stage 0 is the stem (conv1, bn1, relu, maxpool; stride 4), stages 1..4 are
   ``layer1..layer4`` (conv2_x .. conv5_x).
 """
@@ -77,7 +79,7 @@ def efficientnet_setting(width_mult: float, depth_mult: float) -> tuple[list, in
 
 
 def efficientnet_stages(width_mult: float, depth_mult: float, horizontal_only: int = 0) -> list[StageInfo]:
-    """Channels and strides of the nine EfficientNet stages (stem, 7 MBConv, 1x1 conv)."""
+    """Channels and strides of the nine EfficientNet stages (stem, 7 MBConv, 1x1 conv), indexed as ``features``."""
     setting, last = efficientnet_setting(width_mult, depth_mult)
     channels = [setting[0].input_channels] + [c.out_channels for c in setting] + [last]
     factors = [2] + [c.stride for c in setting] + [1]

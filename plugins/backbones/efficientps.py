@@ -1,23 +1,27 @@
 """Camera backbone ``efficientps``: EfficientPS's semantic branch on an EfficientNet-B5 encoder.
 
-Architecture (paper §III-B: "EfficientPS is used nearly unchanged"; EfficientPS as published),
-stage numbering of ``_torchvision_encoders`` (stage ``i`` = torchvision
-``efficientnet_b5().features[i]``):
+Architecture (paper §III-B: "EfficientPS is used nearly unchanged"; EfficientPS as published).
+Stage numbers follow the EfficientNet paper's Table 1 (stage 1 = the stem); ``taps`` indexes
+torchvision's ``efficientnet_b5().features[i]``, which is stage ``i + 1``:
 
 * encoder: torchvision EfficientNet-B5 (``width_mult`` 1.6, ``depth_mult`` 2.2, BN eps 1e-3,
   momentum 0.01 as torchvision builds it), all nine stages kept.
-* two-way FPN with 4 levels (``fpn_channels``, 256) over the stages at strides 4, 8, 16, 32
-  that EfficientPS feeds it: stages 2, 3, 5 and 8 (40, 64, 176, 2048 channels for B5).
+* two-way FPN with 4 levels (``fpn_channels``, 256) on stages 3, 4, 6 and 9 as in EfficientPS
+  (``features[2]``, ``[3]``, ``[5]``, ``[8]``: 40, 64, 176, 2048 channels for B5 at strides 4,
+  8, 16, 32).
 * semantic head: LSFE on the two fine levels, DPC (published dilations) on the two coarse ones,
   mismatch correction between levels; ``final`` = the concatenated head features
   (4 x ``head_channels`` at stride 4); ``logits`` = 1x1 classifier upsampled to the input size.
-* ``pyramid``: the raw encoder outputs of stages 3, 4, 6 (strides 8, 16, 32; 64, 128, 304
-  channels for B5), the same stage numbers as the lidar backbone ``efficientps_rv``.
+* ``pyramid``: the raw encoder outputs of stages 3, 4, 6 ("again, the output of stages three,
+  four and six"; ``features[2]``, ``[3]``, ``[5]``: 40, 64, 176 channels at strides 4, 8, 16),
+  the same stages as the lidar backbone ``efficientps_rv`` taps.
 * ``extra_downsample`` (paper Table III, "add. down."): the image is first halved by 2x2 average
   pooling, so every stride except the logits' doubles; logits return to the input size.
 
 Where the paper is silent: squeeze-excitation and SiLU kept in the encoder (EfficientPS drops
-SE and uses iABN); BatchNorm + leaky ReLU in the decoder; no instance branch.
+SE and uses iABN); BatchNorm + leaky ReLU in the decoder; no instance branch. ``taps`` keeps
+other readings one parameter away (the numbering used before, ``features[i]`` read as stage
+``i``, is ``taps: [3, 4, 6]``: 64, 128, 304 channels at strides 8, 16, 32).
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec
 
 from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientnet_stages, halve, scaled
 
-#: Encoder stages EfficientPS feeds its two-way FPN (strides 4, 8, 16, 32).
+#: torchvision ``features`` indices EfficientPS feeds its two-way FPN: stages 3, 4, 6, 9 (strides 4, 8, 16, 32).
 FPN_STAGES = (2, 3, 5, 8)
 
 
@@ -43,7 +47,8 @@ class EfficientPSParams(PluginParams):
 
     width_mult: float = Field(1.6, gt=0, description="EfficientNet width multiplier (B5: 1.6)")
     depth_mult: float = Field(2.2, gt=0, description="EfficientNet depth multiplier (B5: 2.2)")
-    taps: tuple[int, int, int] = Field((3, 4, 6), description="stages handed to the PFB (torchvision features[i])")
+    taps: tuple[int, int, int] = Field(
+        (2, 3, 5), description="torchvision features[i] (= paper stage i+1) handed to the PFB")
     fpn_channels: int = Field(256, ge=1, description="two-way FPN channels")
     head_channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch (final = 4x)")
     norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
@@ -54,7 +59,7 @@ class EfficientPSParams(PluginParams):
     @classmethod
     def _increasing(cls, taps: tuple[int, int, int]) -> tuple[int, int, int]:
         if not (0 <= taps[0] < taps[1] < taps[2] <= 8):
-            raise ValueError(f"taps {taps} must be increasing EfficientNet stages in 0..8")
+            raise ValueError(f"taps {taps} must be increasing torchvision features indices in 0..8")
         return taps
 
 

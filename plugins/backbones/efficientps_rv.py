@@ -1,17 +1,18 @@
 """Lidar backbone ``efficientps_rv``: the paper's range-view EfficientPS (EfficientNet-B1 encoder).
 
-Architecture (paper §III-A, DESIGN §5), stage numbering of ``_torchvision_encoders``
-(stage ``i`` = torchvision ``efficientnet_b1().features[i]``; EfficientNet paper Table 1
-stage ``i + 1``):
+Architecture (paper §III-A, DESIGN §5). Stage numbers follow the EfficientNet paper's Table 1,
+as the paper does (stage 1 = the stem, stage 9 = 1x1 conv + pooling + classifier); the
+``taps`` parameter indexes torchvision's ``features[i]``, which is stage ``i + 1``:
 
 * encoder: torchvision EfficientNet-B1 (``width_mult`` 1.0, ``depth_mult`` 1.1) with a
-  ``in_channels``-channel stem (5 for range, x, y, z, remission); B1 downsamples in the stem
-  and in the first block of stages 2, 3, 4 and 6; the first two of these (stem, stage 2) get
-  stride (1, 2), so stages 3, 4, 6 sit at (2, 8), (4, 16), (8, 32) -- the taps DESIGN §4
-  builds the fusion grids on. Truncated after stage 6 (stage 7, the 1x1 conv, pooling and
-  classifier removed: the paper's "last three stages").
-* ``pyramid``: the raw encoder outputs of stages 3, 4, 6 (the paper hands "the computed
-  feature maps of stages three, four and six" to the Pyramid Fusion Backbone, not the FPN's).
+  ``in_channels``-channel stem (5 for range, x, y, z, remission). B1 downsamples in the stem
+  and in the first block of ``features[2]``, ``[3]``, ``[4]`` and ``[6]``; "the downsampling step
+  in the first two stages is only performed horizontally": the first two of these (stem,
+  ``features[2]``) get stride (1, 2). The encoder ends after ``features[5]`` (stage 6): the
+  paper's "remove the last three stages" removes stages 7-9.
+* ``pyramid``: the raw encoder outputs of stages 3, 4, 6 (``features[2]``, ``[3]``, ``[5]``;
+  24, 40, 112 channels for B1 at strides (1, 4), (2, 8), (4, 16)) -- the paper hands "the
+  computed feature maps of stages three, four and six" to the Pyramid Fusion Backbone.
 * decoder: two-way FPN over the same three taps (``fpn_channels``, 128 in the paper); EfficientPS
   semantic head with LSFE on the two fine levels and one DPC on the coarse one (the DPC of
   the removed level removed) and mismatch correction between levels.
@@ -19,9 +20,11 @@ stage ``i + 1``):
   stride); ``logits``: a 1x1 classifier on them, bilinearly upsampled to the input size.
 
 Where the paper is silent: SiLU and squeeze-excitation inside the encoder are kept as in
-torchvision; BatchNorm + leaky ReLU replaces in-place activated BN in the decoder. Another
-reading of "stages three, four and six" (Table 1 numbering) is ``taps: [2, 3, 5]`` with
-``horizontal_only: 1``, which gives taps at (2, 4), (4, 8), (8, 16).
+torchvision; BatchNorm + leaky ReLU replaces in-place activated BN in the decoder. Other
+readings stay one parameter away: ``taps`` (``features`` indices, the encoder ends at the last)
+and ``horizontal_only`` (how many of the downsampling layers stride (1, 2)); e.g. the
+numbering this plugin used before (``features[i]`` read as stage ``i``) is ``taps: [3, 4, 6]``,
+taps at (2, 8), (4, 16), (8, 32).
 """
 
 from __future__ import annotations
@@ -44,7 +47,8 @@ class EfficientPSRangeViewParams(PluginParams):
 
     width_mult: float = Field(1.0, gt=0, description="EfficientNet width multiplier (B1: 1.0)")
     depth_mult: float = Field(1.1, gt=0, description="EfficientNet depth multiplier (B1: 1.1)")
-    taps: tuple[int, int, int] = Field((3, 4, 6), description="tapped stages (features[i]); encoder ends at the last")
+    taps: tuple[int, int, int] = Field(
+        (2, 3, 5), description="tapped torchvision features[i] (= paper stage i+1); the encoder ends at the last")
     horizontal_only: int = Field(2, ge=0, le=5, description="first downsampling layers with stride (1, 2)")
     fpn_channels: int = Field(128, ge=1, description="two-way FPN channels")
     head_channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch (final = 3x)")
@@ -55,7 +59,7 @@ class EfficientPSRangeViewParams(PluginParams):
     @classmethod
     def _increasing(cls, taps: tuple[int, int, int]) -> tuple[int, int, int]:
         if not (0 <= taps[0] < taps[1] < taps[2] <= 7):
-            raise ValueError(f"taps {taps} must be increasing EfficientNet stages in 0..7")
+            raise ValueError(f"taps {taps} must be increasing torchvision features indices in 0..7")
         return taps
 
 
