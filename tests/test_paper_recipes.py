@@ -47,10 +47,10 @@ def test_recipe_parses_and_validates(name: str) -> None:
     assert (model.head.name if model.head else None) == head
     if block is not None:
         assert {level.block.name for level in model.fusion.levels} == {block}
-        assert [tuple(level.grid_stride) for level in model.fusion.levels] == [(2, 4), (4, 8), (8, 16)]
+        assert [tuple(level.grid_stride) for level in model.fusion.levels] == [(1, 2), (2, 4), (4, 8)]
     plan = validate_recipe(recipe)
     assert plan.variant == variant
-    assert [p.stride for p in plan.lidar_spec.pyramid] == [(2, 8), (4, 16), (8, 32)]
+    assert [p.stride for p in plan.lidar_spec.pyramid] == [(1, 4), (2, 8), (4, 16)]
 
 
 def test_fusion_block_parameters_per_row() -> None:

@@ -85,7 +85,8 @@ class FusionNetwork(nn.Module):
 
     def pyramid_head(self, levels: list[torch.Tensor] | None, lidar: BackboneFeatures, camera: BackboneFeatures,
                      mappings: dict[Stride, torch.Tensor]) -> torch.Tensor:
-        """PFH: head over the levels (or the lidar decoder's features), late fusion, classifier."""
+        """PFH: head over the levels, two late-fusion modules (camera final, then lidar final), classifier;
+        without a PFB (the LF baseline) one module fuses the lidar decoder's features with the camera's."""
         features = lidar.final if levels is None else self.head(levels)
         for module, secondary in zip(self.late_fusion, (camera.final, lidar.final)):
             features = module(features, secondary, mappings[module.grid_stride])

@@ -284,6 +284,11 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
     assert features is not None and finest is not None
     first = _fusion_module(v, "late_fusion.camera", "model.late_fusion", features, model.fusion is not None,
                            camera_spec.final, True, channels, finest, late.block, "model.late_fusion.block")
+    if model.fusion is None:  # LF baseline (paper Table I): one module, lidar final + camera final
+        if first:
+            plan.late = [first]
+            plan.classifier_input = FeatureSpec(channels, finest)
+        return
     second = _fusion_module(v, "late_fusion.lidar", "model.late_fusion", FeatureSpec(channels, finest), True,
                             lidar_spec.final, False, channels, finest, late.block, "model.late_fusion.block")
     if first and second:

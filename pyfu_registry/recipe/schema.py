@@ -59,7 +59,8 @@ class FusionConfig(Section):
 
 
 class LateFusionConfig(Section):
-    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final).
+    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final);
+    without a PFB (the LF baseline) one module: lidar final fused with camera final.
 
     ``channels`` defaults to the PFB's channels; ``grid_stride`` is used only without a PFB
     (late fusion alone), where it defaults to the lidar backbone's ``final`` stride.

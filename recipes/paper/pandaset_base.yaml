@@ -38,9 +38,9 @@ model:
   fusion:
     channels: 128
     levels:
+      - {grid_stride: [1, 2], block: {name: brb_bb}}
       - {grid_stride: [2, 4], block: {name: brb_bb}}
       - {grid_stride: [4, 8], block: {name: brb_bb}}
-      - {grid_stride: [8, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
     params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)

@@ -32,18 +32,18 @@ data:
 model:
   num_classes: 20                      # 19 classes + ignore
   lidar_backbone:
-    name: efficientps_rv               # B1, taps (2,8), (4,16), (8,32); FPN/head 128
+    name: efficientps_rv               # B1, stages 3, 4, 6 tapped at (1,4), (2,8), (4,16); FPN/head 128
     params: {fpn_channels: 128, head_channels: 128}
   camera_backbone:
-    name: efficientps                  # B5, FPN 256, full semantic head
+    name: efficientps                  # B5, FPN 256 on stages 3, 4, 6, 9, full semantic head; taps 3, 4, 6
     num_classes: 20                    # Cityscapes training classes + ignore (KITTI semantic benchmark)
   fusion:
     channels: 128
     # Grids one octave finer horizontally than the lidar taps (DESIGN §4).
     levels:
+      - {grid_stride: [1, 2], block: {name: brb_bb}}
       - {grid_stride: [2, 4], block: {name: brb_bb}}
       - {grid_stride: [4, 8], block: {name: brb_bb}}
-      - {grid_stride: [8, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
     params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)

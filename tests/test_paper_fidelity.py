@@ -1,0 +1,44 @@
+"""Paper fidelity beyond the backbones' shapes: the LF baseline is one fusion module (Table I),
+the PFH keeps its two; checked on the paper recipe statically and on the assembled model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from pyfu_registry import build_model, load_recipe, validate_recipe
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "recipes" / "paper"
+
+
+def test_late_fusion_baseline_is_one_module() -> None:
+    plan = validate_recipe(load_recipe(PAPER / "semantic_kitti_late_fusion.yaml"))
+    assert plan.variant == "late_fusion"
+    assert [m.name for m in plan.late] == ["late_fusion.camera"]
+    (module,) = plan.late
+    # Primary: the lidar decoder's final features; secondary: the camera's final features.
+    assert module.primary == plan.lidar_spec.final and not module.primary_on_grid
+    assert module.secondary == plan.camera_spec.final and module.secondary_is_camera
+    assert [n.name for n in plan.nodes if n.name.startswith("late_fusion")] == ["late_fusion.camera"]
+
+
+def test_pfh_keeps_two_late_fusion_modules() -> None:
+    plan = validate_recipe(load_recipe(PAPER / "semantic_kitti_pfb_pfh_brb_bb.yaml"))
+    assert [m.name for m in plan.late] == ["late_fusion.camera", "late_fusion.lidar"]
+    assert plan.late[1].secondary == plan.lidar_spec.final and not plan.late[1].secondary_is_camera
+
+
+def test_late_fusion_model_has_one_module_and_runs() -> None:
+    recipe = load_recipe(ROOT / "recipes" / "demo_late_fusion.yaml")
+    torch.manual_seed(0)
+    model = build_model(recipe).eval()
+    assert len(model.fusion_network.late_fusion) == 1
+    data = recipe.data
+    crop = model.crop
+    mapping = torch.cat([torch.rand(1, 2, crop.height, crop.width) * 2 - 1, torch.ones(1, 1, crop.height, crop.width)], 1)
+    with torch.no_grad():
+        out = model(torch.randn(1, 5, data.range_image.height, data.range_image.width),
+                    torch.randn(1, 3, data.camera_image.height, data.camera_image.width), mapping)
+    assert tuple(out.logits.shape) == (1, recipe.model.num_classes, crop.height, crop.width)
