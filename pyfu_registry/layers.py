@@ -66,13 +66,17 @@ class SeparableConv(nn.Sequential):
 class InvertedResidual(nn.Module):
     """Inverted residual block (MobileNetV2 / EfficientPS IRB): expand, depthwise, project.
 
-    The identity shortcut applies when input and output channels agree; otherwise a 1x1
-    projection carries the residual, so the block always learns a correction.
+    The hidden width is ``expansion`` times the wider of input and output (``expand_from="wider"``)
+    or times the output (``"output"``: a wide input, e.g. a 2048-channel camera tap aligned to
+    128 channels, then costs 4 x 128 hidden channels instead of 4 x 2048). The identity shortcut
+    applies when input and output channels agree; otherwise a 1x1 projection carries the
+    residual, so the block always learns a correction.
     """
 
-    def __init__(self, in_ch: int, out_ch: int, expansion: int = 4, norm: NormName = "batch") -> None:
+    def __init__(self, in_ch: int, out_ch: int, expansion: int = 4, norm: NormName = "batch",
+                 expand_from: Literal["wider", "output"] = "wider") -> None:
         super().__init__()
-        hidden = max(in_ch, out_ch) * expansion
+        hidden = (out_ch if expand_from == "output" else max(in_ch, out_ch)) * expansion
         self.body = nn.Sequential(
             ConvNormAct(in_ch, hidden, 1, norm=norm),
             ConvNormAct(hidden, hidden, 3, groups=hidden, norm=norm),

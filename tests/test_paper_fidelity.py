@@ -42,3 +42,13 @@ def test_late_fusion_model_has_one_module_and_runs() -> None:
         out = model(torch.randn(1, 5, data.range_image.height, data.range_image.width),
                     torch.randn(1, 3, data.camera_image.height, data.camera_image.width), mapping)
     assert tuple(out.logits.shape) == (1, recipe.model.num_classes, crop.height, crop.width)
+
+
+def test_aligning_irb_expands_relative_to_its_output() -> None:
+    """PSPNet's 2048-channel tap aligned to 128 channels: 4 x 128 hidden, not 4 x 2048."""
+    with torch.device("meta"):
+        model = build_model(load_recipe(PAPER / "pandaset_pfb_pspnet.yaml"))
+    align = model.fusion_network.pfb.fusion_modules[2].align
+    first = next(m for m in align.modules() if isinstance(m, torch.nn.Conv2d))
+    assert (first.in_channels, first.out_channels) == (2048, 4 * 128)
+    assert sum(p.numel() for p in align.parameters()) < 2_000_000

@@ -21,7 +21,9 @@ class FusionModule(nn.Module):
 
     The primary input is range-view features (cropped and bilinearly resampled) or already on
     the grid; the secondary is camera features (sampled through the projection mapping) or
-    range-view features (cropped and resampled, no transformation).
+    range-view features (cropped and resampled, no transformation). The aligning IRB expands
+    4x its *output* channels (the paper does not say; 4x the wider side would give 8192 hidden
+    channels at PSPNet's 2048-channel tap, 18.6 M parameters for one PFB level).
     """
 
     def __init__(self, block: nn.Module, crop: Crop, grid_stride: Stride, secondary_channels: int, channels: int,
@@ -30,7 +32,7 @@ class FusionModule(nn.Module):
         self.crop, self.grid_stride = crop, tuple(grid_stride)
         self.primary_stride, self.secondary_stride = primary_stride, tuple(secondary_stride)
         self.secondary_is_camera = secondary_is_camera
-        self.align = InvertedResidual(secondary_channels, channels)
+        self.align = InvertedResidual(secondary_channels, channels, expand_from="output")
         self.block = block
 
     def forward(self, primary: torch.Tensor, secondary: torch.Tensor, mapping: torch.Tensor | None) -> torch.Tensor:
