@@ -250,5 +250,5 @@ def test_synth_refuses_an_existing_file_as_output(tmp_path, capsys):
     target = tmp_path / "notes.txt"
     target.write_text("keep me")
     assert_bad(cli(capsys, "data", "synth", "--out", target, "--scans", "1", "--beams", "4", "--columns", "16",
-                   "--image-size", "8x16"), str(target), "existing file")
+                   "--image-size", "8x16"), str(target), "is a file, not a folder")
     assert target.read_text() == "keep me"
