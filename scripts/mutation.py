@@ -1,0 +1,250 @@
+#!/usr/bin/env python
+"""Mutation testing of the core modules with mutmut, one module at a time, within a time budget.
+
+Each target names a source file, optionally the functions of it that matter (the engine's
+hand-over/resume, evaluate's pixel/point selection), and the test files that cover it. The
+script copies the working tree to a scratch folder (the real tree is never mutated), writes a
+mutmut configuration for the target there, runs mutmut with only those tests, and prints the
+kill score. Equivalent mutants (listed in ``scripts/mutation_equivalent.txt`` with a reason)
+are left out of the score. Not part of CI: a module takes minutes.
+
+    .venv/bin/python scripts/mutation.py --list
+    OMP_NUM_THREADS=1 .venv/bin/python scripts/mutation.py metrics freeze --budget-s 600
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+EQUIVALENT = REPO / "scripts" / "mutation_equivalent.txt"
+WEAK_SPOTS = ("tests/test_weak_spots_*.py",)
+
+
+@dataclass(frozen=True)
+class Target:
+    """A module to mutate: its file, the functions to mutate (all when empty) and the tests that cover it."""
+
+    source: str
+    tests: tuple[str, ...]
+    functions: tuple[str, ...] = ()
+
+    @property
+    def module(self) -> str:
+        return self.source.removesuffix(".py").replace("/", ".")
+
+    def mutant_patterns(self) -> list[str]:
+        """mutmut name patterns (fnmatch) of the mutants to run; methods are named ``xǁClassǁmethod``,
+        and a capitalised entry of ``functions`` names a whole class."""
+        if not self.functions:
+            return [f"{self.module}.*"]
+        return [f"{self.module}.xǁ{name}ǁ*" if name[0].isupper() else f"{self.module}.x*{name}__mutmut_*"
+                for name in self.functions]
+
+
+TARGETS: dict[str, Target] = {
+    "spherical": Target("pyfu_registry/geometry/spherical.py",
+                        ("tests/test_geometry_spherical.py", "tests/test_postprocess.py", *WEAK_SPOTS)),
+    "camera": Target("pyfu_registry/geometry/camera.py", ("tests/test_geometry_camera.py", *WEAK_SPOTS)),
+    "postprocess": Target("pyfu_registry/postprocess.py", ("tests/test_postprocess.py", *WEAK_SPOTS)),
+    "metrics": Target("pyfu_registry/metrics.py", ("tests/test_metrics.py", *WEAK_SPOTS)),
+    "loader": Target("pyfu_registry/recipe/loader.py", ("tests/test_recipe_loading.py", *WEAK_SPOTS)),
+    "registry": Target("pyfu_registry/registry.py", ("tests/test_registry.py", *WEAK_SPOTS)),
+    "checkpoint": Target("pyfu_registry/train/checkpoint.py",
+                         ("tests/test_train_resume.py", "tests/test_train_stages.py", *WEAK_SPOTS)),
+    "freeze": Target("pyfu_registry/train/freeze.py", ("tests/test_train_stages.py", *WEAK_SPOTS)),
+    "handover": Target("pyfu_registry/train/engine.py",
+                       ("tests/test_train_resume.py", "tests/test_train_stages.py", *WEAK_SPOTS),
+                       ("_source", "_hand_over", "_inherit", "_freeze", "_load_resume", "_skip_complete",
+                        "_restore", "_epoch_loader", "_check_frozen", "ResumableSampler")),
+    "selection": Target("pyfu_registry/evaluate.py", ("tests/test_train_cli.py", *WEAK_SPOTS),
+                        ("projected_range", "point_in_crop", "predict_scans")),
+}
+
+STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")
+# mutmut's verdicts; "no tests" means no selected test reaches the function (a survivor too).
+KILLED = {"killed", "timeout", "segfault", "caught by type check"}
+NOT_RUN = {"not checked", "skipped", "suspicious", "check was interrupted by user"}
+
+
+@dataclass
+class Score:
+    name: str
+    statuses: dict[str, str] = field(default_factory=dict)
+    equivalent: dict[str, str] = field(default_factory=dict)
+    seconds: float = 0.0
+    work: Path | None = None
+
+    def counted(self) -> dict[str, str]:
+        return {m: s for m, s in self.statuses.items() if m not in self.equivalent and s not in NOT_RUN}
+
+    @property
+    def killed(self) -> int:
+        return sum(s in KILLED for s in self.counted().values())
+
+    @property
+    def survivors(self) -> list[str]:
+        return sorted(m for m, s in self.counted().items() if s not in KILLED)
+
+    @property
+    def percent(self) -> float:
+        total = len(self.counted())
+        return 100.0 * self.killed / total if total else 0.0
+
+    def line(self) -> str:
+        not_run = sum(s in NOT_RUN for s in self.statuses.values())
+        return (f"{self.name:12s} {self.killed:4d}/{len(self.counted()):<4d} killed  {self.percent:5.1f} %   "
+                f"{len(self.equivalent):3d} equivalent  {not_run:3d} not run   {self.seconds:6.0f} s")
+
+
+def load_equivalent(path: Path = EQUIVALENT) -> dict[str, str]:
+    """``mutant_name  reason`` per line (``#`` starts a comment line)."""
+    equivalent: dict[str, str] = {}
+    if path.is_file():
+        for raw in path.read_text().splitlines():
+            line = raw.strip()
+            if line and not line.startswith("#"):
+                name, _, reason = line.partition(" ")
+                equivalent[name] = reason.strip()
+    return equivalent
+
+
+def copy_tree(destination: Path, revision: str | None = None) -> None:
+    """Copy the working tree's tracked and untracked (not ignored) files, or commit ``revision``, to ``destination``."""
+    if destination.exists():
+        shutil.rmtree(destination)
+    destination.mkdir(parents=True)
+    if revision:
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", revision], check=True, capture_output=True)
+        subprocess.run(["tar", "-x", "-C", str(destination)], input=archive.stdout, check=True)
+        return
+    listed = subprocess.run(["git", "-C", str(REPO), "ls-files", "-co", "--exclude-standard", "-z"],
+                            check=True, capture_output=True).stdout.decode().split("\0")
+    for name in filter(None, listed):
+        source = REPO / name
+        if source.is_file():
+            (destination / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(source, destination / name)
+
+
+def expand_tests(patterns: tuple[str, ...], root: Path = REPO) -> list[str]:
+    return sorted({str(p.relative_to(root)) for pattern in patterns for p in root.glob(pattern)})
+
+
+def write_config(work: Path, target: Target, debug: bool) -> None:
+    """mutmut reads ``[mutmut]`` from setup.cfg when pyproject.toml has no ``[tool.mutmut]``."""
+    lines = ["[mutmut]", "source_paths = pyfu_registry", f"only_mutate = {target.source}",
+             "also_copy =", "    recipes", "    plugins",
+             "pytest_add_cli_args_test_selection ="]
+    lines += [f"    {test}" for test in expand_tests(target.tests, work)]
+    lines += ["pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",
+              "timeout_multiplier = 5.0", f"debug = {str(debug).lower()}"]
+    (work / "setup.cfg").write_text("\n".join(lines) + "\n")
+
+
+def mutmut(work: Path, *args: str, timeout: float | None = None) -> subprocess.CompletedProcess | None:
+    """Run mutmut in ``work``; past ``timeout`` it gets SIGINT (mutmut then stops and keeps its results)."""
+    command = [sys.executable, "-m", "mutmut", *args]
+    env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
+           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1")}
+    process = subprocess.Popen(command, cwd=work, env=env, start_new_session=True)
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        print(f"budget of {timeout:.0f} s spent: stopping mutmut", file=sys.stderr)
+        os.killpg(process.pid, signal.SIGINT)
+        try:
+            process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    return None
+
+
+def read_statuses(work: Path, target: Target) -> dict[str, str]:
+    done = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=work,
+                          capture_output=True, text=True)
+    statuses = {}
+    selected = target.mutant_patterns()
+    from fnmatch import fnmatch
+
+    for line in done.stdout.splitlines():
+        match = STATUS_LINE.match(line)
+        if match and any(fnmatch(match.group(1), p) for p in selected):
+            statuses[match.group(1)] = match.group(2).strip()
+    return statuses
+
+
+def mutant_diff(work: Path, mutant: str) -> str:
+    """The changed lines of one mutant (``mutmut show``), for the report."""
+    shown = subprocess.run([sys.executable, "-m", "mutmut", "show", mutant], cwd=work, capture_output=True, text=True)
+    return "\n".join(line for line in shown.stdout.splitlines()
+                     if line[:1] in "+-" and not line.startswith(("+++", "---")))
+
+
+def run_target(name: str, target: Target, scratch: Path, budget_s: float, jobs: int, debug: bool,
+               revision: str | None) -> Score:
+    work = scratch / name
+    copy_tree(work, revision)
+    write_config(work, target, debug)
+    start = time.monotonic()
+    mutmut(work, "run", "--max-children", str(jobs), *target.mutant_patterns(), timeout=budget_s)
+    equivalent = load_equivalent()
+    statuses = read_statuses(work, target)
+    return Score(name, statuses, {m: r for m, r in equivalent.items() if m in statuses}, time.monotonic() - start,
+                 work)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("targets", nargs="*", help=f"targets to mutate (default: all): {', '.join(TARGETS)}")
+    parser.add_argument("--list", action="store_true", help="print the targets and their tests, then exit")
+    parser.add_argument("--budget-s", type=float, default=900, help="wall-clock budget per target (default 900)")
+    parser.add_argument("--jobs", type=int, default=1, help="mutants tested in parallel (default 1: a shared machine)")
+    parser.add_argument("--scratch", type=Path, default=Path("/tmp/pyfu-mutation"), help="where the copies go")
+    parser.add_argument("--json", type=Path, help="also write the statuses per target to this file")
+    parser.add_argument("--at", metavar="REV", help="mutate this commit's files instead of the working tree "
+                        "(e.g. a 'before' score)")
+    parser.add_argument("--show", action="store_true", help="print each survivor's changed lines")
+    parser.add_argument("--debug", action="store_true", help="mutmut debug output (test names per mutant)")
+    args = parser.parse_args(argv)
+    if args.list:
+        for name, target in TARGETS.items():
+            functions = f" [{', '.join(target.functions)}]" if target.functions else ""
+            print(f"{name:12s} {target.source}{functions}\n{'':12s} tests: {' '.join(expand_tests(target.tests))}")
+        return 0
+    unknown = [t for t in args.targets if t not in TARGETS]
+    if unknown:
+        parser.error(f"unknown target(s) {unknown}; choose from {list(TARGETS)}")
+    scores = []
+    for name in args.targets or list(TARGETS):
+        scores.append(run_target(name, TARGETS[name], args.scratch, args.budget_s, args.jobs, args.debug, args.at))
+        print(scores[-1].line(), flush=True)
+    print("\nmutation score (killed / tested, equivalent mutants left out)")
+    for score in scores:
+        print(score.line())
+        for mutant in score.survivors:
+            print(f"    survived: {mutant} ({score.statuses[mutant]})")
+            if args.show and score.work:
+                print("        " + mutant_diff(score.work, mutant).replace("\n", "\n        "))
+        for mutant, reason in score.equivalent.items():
+            print(f"    equivalent: {mutant}: {reason}")
+    if args.json:
+        args.json.write_text(json.dumps({s.name: {"statuses": s.statuses, "equivalent": s.equivalent,
+                                                  "percent": s.percent, "seconds": s.seconds} for s in scores},
+                                        indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
