@@ -1,4 +1,5 @@
-"""Shared fixtures: the repository's recipes folder and a recipe writer for bad-recipe cases."""
+"""Shared fixtures: the repository's recipes folder, a recipe writer for bad-recipe cases, and the
+tiny training data and run (session-scoped: built once per test run, whichever modules use them)."""
 
 from __future__ import annotations
 
@@ -24,3 +25,20 @@ def write_recipe(tmp_path: Path):
         return path
 
     return write
+
+
+@pytest.fixture(scope="session")
+def tiny_root(tmp_path_factory) -> Path:
+    """A tiny synthetic SemanticKITTI-layout data set (sequences 00 and 08, 6 scans each)."""
+    from train_fixtures import make_tiny_root  # imported here: collection stays free of torch
+
+    return make_tiny_root(tmp_path_factory.mktemp("train_data"))
+
+
+@pytest.fixture(scope="session")
+def trained_run(tiny_root, tmp_path_factory):
+    """The three stages of the tiny recipe trained once (fp32): ``(recipe, out_dir, results)``, shared by
+    the tests that inspect their outputs. Treat the outputs as read-only."""
+    from train_fixtures import train_tiny_run
+
+    return train_tiny_run(tiny_root, tmp_path_factory.mktemp("train_run") / "run")

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
 import yaml
 
 from pyfu_registry.data.synthetic import ScannerConfig, SynthConfig, write_dataset
@@ -55,21 +54,23 @@ def tiny_recipe(root: Path, out_dir: Path, stages: list[dict] | None = None, ove
     return load_recipe(path, list(overrides))
 
 
-@pytest.fixture(scope="session")
-def tiny_root(tmp_path_factory) -> Path:
-    """A tiny synthetic SemanticKITTI-layout data set (sequences 00 and 08, 6 scans each)."""
-    root = tmp_path_factory.mktemp("train_data") / "synthetic"
+def make_tiny_root(base: Path) -> Path:
+    """Write a tiny synthetic SemanticKITTI-layout data set (sequences 00 and 08, 6 scans each) under ``base``."""
+    root = base / "synthetic"
     write_dataset(root, SynthConfig(sequences=("00", "08"), scans=6, seed=3,
                                     scanner=ScannerConfig(beams=16, columns=128), image_hw=(32, 96)))
     return root
 
 
-@pytest.fixture(scope="session")
-def trained_run(tiny_root, tmp_path_factory) -> tuple[Recipe, Path, list]:
-    """The three stages trained once (fp32), shared by the tests that inspect their outputs."""
+def train_tiny_run(root: Path, out: Path) -> tuple[Recipe, Path, list]:
+    """Train the three stages of the tiny recipe once (fp32) into ``out``."""
     from pyfu_registry.train.engine import train
 
-    out = tmp_path_factory.mktemp("train_run") / "run"
-    recipe = tiny_recipe(tiny_root, out)
-    results = train(recipe)
-    return recipe, out, results
+    recipe = tiny_recipe(root, out)
+    return recipe, out, train(recipe)
+
+
+# The fixtures ``tiny_root`` and ``trained_run`` live in conftest.py, session-scoped, so each is built
+# once per test run. These names stay importable (test modules import them beside the helpers, as
+# before); they are not fixtures here, so a test asking for ``tiny_root`` gets the conftest one.
+tiny_root = trained_run = None
