@@ -11,12 +11,11 @@ import pytest
 from pyfu_registry.cli.main import main
 from pyfu_registry.study import load_study
 from pyfu_registry.study.runner import StudyRunner, run_study
-from train_fixtures import tiny_root  # noqa: F401  (fixture)
 
 from study_fixtures import write_tiny_study
 
 @pytest.fixture(scope="session")
-def tiny_study_run(tiny_root, tmp_path_factory):  # noqa: F811
+def tiny_study_run(tiny_root, tmp_path_factory):
     """The tiny study (three variants x two seeds) run once through the CLI."""
     folder = tmp_path_factory.mktemp("study")
     path = write_tiny_study(folder / "files", tiny_root)
@@ -87,7 +86,7 @@ def _counting_train(monkeypatch, calls: list, fail_on_run: int | None = None):
     monkeypatch.setattr(engine, "train", train)
 
 
-def test_interrupted_study_continues_without_retraining(tiny_root, tmp_path, monkeypatch):  # noqa: F811
+def test_interrupted_study_continues_without_retraining(tiny_root, tmp_path, monkeypatch):
     path = write_tiny_study(tmp_path / "files", tiny_root, seeds=(0,),
                             variants={"lidar only": {"recipe": "lidar_only.yaml"}, "PyFu": {}})
     study = load_study(path)
@@ -117,7 +116,7 @@ def test_interrupted_study_continues_without_retraining(tiny_root, tmp_path, mon
     assert calls == []  # nothing left to do
 
 
-def test_progress_line_and_a_changed_variant_reruns(tiny_root, tmp_path, monkeypatch):  # noqa: F811
+def test_progress_line_and_a_changed_variant_reruns(tiny_root, tmp_path, monkeypatch):
     path = write_tiny_study(tmp_path / "files", tiny_root, seeds=(0,),
                             variants={"lidar only": {"recipe": "lidar_only.yaml"}})
     out = tmp_path / "out"
