@@ -1,6 +1,6 @@
 # Three rows of Table I (lidar only, LF, PFB+PFH) at a quarter of the demo's iterations (lidar 100,
 # camera 50, fusion 75): the study measured on a shared two-core machine (README). Data: the
-# demo's set (run `pyfu demo` first)..
+# demo's set (run `pyfu demo` first); add `--seeds 0,1,2` for the spread.
 name: table1_quick
 base: ../recipes/demo_cpu.yaml
 seeds: [0]

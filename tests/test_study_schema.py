@@ -97,8 +97,9 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-@pytest.mark.parametrize("name", ["table1_synthetic.yaml", "table2_synthetic.yaml"])
-def test_shipped_studies_load(name):
+@pytest.mark.parametrize(("name", "seeds"), [("table1_synthetic.yaml", 3), ("table2_synthetic.yaml", 3),
+                                             ("table1_quick_synthetic.yaml", 1)])
+def test_shipped_studies_load(name, seeds):
     study = load_study(REPO / "studies" / name)
-    assert len(study.seeds) == 3 and len(study.variants) >= 3
+    assert len(study.seeds) == seeds and len(study.variants) >= 3
     assert all(v.recipe(0, Path("x")).train.seed == 0 for v in study.variants)
