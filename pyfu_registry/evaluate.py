@@ -20,7 +20,9 @@ from .inference import (LoadedModel, ScanPrediction, evaluation_loader, inferenc
                         point_in_crop, predict_scans, projected_range)
 from .recipe.schema import Recipe
 from .train.distributed import resolve_device
-from .train.engine import DataSource, class_names, default_model_factory
+from .train.data_feed import DataSource
+from .train.engine import default_model_factory
+from .train.validation import class_names
 
 __all__ = ["LoadedModel", "ScanPrediction", "evaluate", "evaluation_loader", "format_report", "load_trained_model",
            "point_in_crop", "predict_scans", "projected_range"]

@@ -18,7 +18,8 @@ from .errors import PyfuError
 from .recipe.schema import Recipe
 from .specs import Crop
 from .train.checkpoint import check_finite, load_checkpoint, load_model_state
-from .train.engine import DataSource, default_model_factory
+from .train.data_feed import DataSource
+from .train.engine import default_model_factory
 from .train.precision import PRECISIONS, Precision, parse_precision
 from .train.workers import original_errors
 

@@ -22,7 +22,8 @@ from .specs import Crop
 from .train.distributed import resolve_device
 from .inference import ScanPrediction, evaluation_loader, inference_precision, load_trained_model, predict_scans
 from .outputs import prepare_output_dir
-from .train.engine import DataSource, default_model_factory
+from .train.data_feed import DataSource
+from .train.engine import default_model_factory
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)

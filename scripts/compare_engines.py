@@ -1,8 +1,11 @@
 """Compare two versions of the training engine record by record on one recipe.
 
 Trains the same recipe with the engine of a git revision (``--old``, default ``main``) and with
-this checkout, then compares every stage's metrics records (timings and fields the new engine
-adds left out) and the final checkpoints' model tensors. Prints the differences; exit 1 if any.
+this checkout, then compares every stage's metrics records (timings, paths and fields the new
+engine adds left out) and the final checkpoints' model tensors. Prints the differences; exit 1
+if any. The default recipe validates only at the stages' ends: validation in the middle of a
+stage drew from the training RNG in the old engine and no longer does (so its frequency cannot
+change results), which changes runs that validate mid-stage.
 
     python scripts/compare_engines.py --old c3f5a36 [--recipe R.yaml]   # default: a tiny 3-stage recipe
 """
@@ -21,7 +24,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 VOLATILE = {"time", "samples_per_s", "frozen_s", "trainable_s", "frozen_s_per_step", "trainable_s_per_step",
-            "fingerprint", "checkpoint", "source", "device"}
+            "fingerprint", "checkpoint", "source", "checked_against", "device"}  # timings, paths, new fields
 TRAIN = ("from pyfu_registry.recipe import load_recipe; from pyfu_registry.train.engine import train; "
          "import sys; train(load_recipe(sys.argv[1]), out_dir=sys.argv[2])")
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import json
 import os
 import shutil
 from pathlib import Path
@@ -53,8 +54,10 @@ def test_fresh_run_over_a_finished_one_is_refused_or_loses_nothing(finished, cap
 
 def test_disk_full_during_a_save_exits_2_and_keeps_the_previous_checkpoint(tiny_root, tmp_path, monkeypatch, capsys):
     recipe = write_recipe(tmp_path / "recipe.yaml", tiny_recipe_data(tiny_root, tmp_path / "run", LIDAR))
-    assert main(["train", str(recipe), "--stop-after", "1"]) == 0
+    assert main(["train", str(recipe), "--stop-after", "1", "--json"]) == 0
     stage = tmp_path / "run" / "lidar"
+    printed = json.loads(capsys.readouterr().out)
+    assert printed[0]["fingerprint"] == load_checkpoint(stage / "checkpoint.pt")["fingerprint"]["digest"]
     real_save = torch.save
 
     def full_disk(obj, handle, *args, **kwargs):

@@ -79,7 +79,10 @@ def test_interrupt_then_resume_is_bit_identical(tiny_root, tmp_path, reference, 
         assert iteration >= moment, context  # the step in progress finished and was saved
     assert not list((out / "lidar").glob(".checkpoint.pt.*.tmp")), context
 
+    stale = out / "lidar" / ".checkpoint.pt.left-by-a-kill.tmp"
+    stale.write_bytes(b"half a checkpoint")
     resumed = train(tiny_recipe(tiny_root, out, STAGES), resume=True)[0]
+    assert not stale.exists()
     assert resumed.complete
     final = load_checkpoint(resumed.checkpoint)["model"]
     assert final.keys() == reference.keys()

@@ -21,17 +21,18 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset, DistributedSampler
+from torch.utils.data import DataLoader, Dataset
 
 from ..errors import PyfuError
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
 from . import callbacks as cb
-from .checkpoint import (CheckpointRecord, capture_rng, load_checkpoint, load_model_state,
+from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
 from .config import StageConfig
+from .data_feed import DataSource, ResumableSampler, augment_options, to_device
 from .distributed import DistContext, any_rank, barrier, check_identical, gather_objects, init_distributed, shutdown
-from .fingerprint import StageFingerprint, format_diff
+from .fingerprint import StageFingerprint
 from .freeze import float_checksum, module_digests, set_train_mode, trainable_parameters
 from .handover import HandOver, freeze, hand_over
 from .interrupt import StopSignals, TrainingInterrupted
@@ -40,14 +41,17 @@ from .losses import cached_class_weights, weighted_cross_entropy
 from .metrics_log import MetricsLog
 from .optimizer import make_optimizer
 from .precision import Precision, parse_precision
+from .resume import own_checkpoint
 from .schedule import PolySchedule
 from .stages import Stage, build_stage
 from .state import StageState
+from .validation import class_names, stage_num_classes, validate_stage
 from .workers import original_errors
 
 ModelFactory = Callable[[Recipe], nn.Module]
-DatasetFactory = Callable[..., Dataset]
-Collate = Callable[[list], dict]
+
+#: The former name of :class:`DataSource`, kept while other modules move over.
+DataHooks = DataSource
 
 
 class FrozenModuleChanged(PyfuError):
@@ -56,14 +60,6 @@ class FrozenModuleChanged(PyfuError):
 
 class RanksDiverged(PyfuError):
     """Parameters differ between ranks at the end of a stage."""
-
-
-class ResumeRefused(PyfuError):
-    """A stage's checkpoint was written for a different fingerprint than the recipe's now."""
-
-
-class OutputExists(PyfuError):
-    """A fresh run would replace a stage's existing checkpoint without ``overwrite``."""
 
 
 @dataclass
@@ -85,24 +81,6 @@ class StageResult:
     fingerprint: StageFingerprint | None = None
 
 
-@dataclass
-class DataSource:
-    """How the engine gets data: ``build_dataset(data_config, split, purpose, augment)`` and ``collate``."""
-
-    build_dataset: DatasetFactory
-    collate: Collate
-
-    @classmethod
-    def default(cls) -> DataSource:
-        from ..data.datasets import build_dataset, collate
-
-        return cls(build_dataset, collate)
-
-
-#: The former name, kept while other modules move to :class:`DataSource`.
-DataHooks = DataSource
-
-
 def default_model_factory(recipe: Recipe) -> nn.Module:
     from ..graph import build_model
 
@@ -111,53 +89,10 @@ def default_model_factory(recipe: Recipe) -> nn.Module:
 
 # --- helpers -----------------------------------------------------------------------------------
 
-class ResumableSampler(DistributedSampler):
-    """DistributedSampler (shuffled per epoch via ``set_epoch``) that can skip the first
-    ``skip`` samples of this rank's order — resuming mid-epoch."""
-
-    def __init__(self, dataset: Dataset, num_replicas: int, rank: int, seed: int) -> None:
-        super().__init__(dataset, num_replicas=num_replicas, rank=rank, shuffle=True, seed=seed, drop_last=True)
-        self.skip = 0
-
-    def __iter__(self) -> Iterator[int]:
-        indices = list(super().__iter__())
-        return iter(indices[self.skip:])
-
-    def __len__(self) -> int:
-        return max(0, self.num_samples - self.skip)
-
-
-def to_device(batch: dict, device: torch.device) -> dict:
-    """Move the tensors of a batch to ``device`` (``meta`` and other values stay)."""
-    return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
-
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-
-
-def augment_options(config: StageConfig) -> dict[str, Any]:
-    """The stage's training augmentations as the data set expects them."""
-    return {"flip": config.flip, "crop": config.crop, "blur": config.blur, "rotation_deg": config.rotation_deg}
-
-
-def stage_num_classes(recipe: Recipe, stage_name: str) -> int:
-    if stage_name == "camera" and recipe.model.camera_backbone is not None and recipe.model.camera_backbone.num_classes:
-        return recipe.model.camera_backbone.num_classes
-    return recipe.model.num_classes
-
-
-def class_names(recipe: Recipe, num_classes: int) -> list[str]:
-    """Training-class names of the recipe's data set (``class_N`` when the counts differ)."""
-    try:
-        from ..data.label_config import DATASET_LABEL_CONFIG, load_label_config
-
-        names = list(load_label_config(DATASET_LABEL_CONFIG[recipe.data.dataset]).class_names)
-    except Exception:  # an unknown data set: fall back to numbered names
-        names = []
-    return names if len(names) == num_classes else [f"class_{i}" for i in range(num_classes)]
 
 
 def plugin_metadata() -> dict[str, Any]:
@@ -182,28 +117,6 @@ def batch_report(batch: dict) -> str:
     if bad:
         return f"the batch's inputs are not finite: {', '.join(bad)}{where}; check those files and stats.json"
     return f"the batch's inputs{where} are finite"
-
-
-@torch.no_grad()
-def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision: Precision, device: torch.device,
-                   max_batches: int | None = None) -> Any:
-    """Confusion matrix of the stage's own prediction on the validation split."""
-    from ..metrics import ConfusionMatrix
-
-    matrix = ConfusionMatrix(num_classes)
-    was_training = stage.model.training
-    stage.model.eval()
-    for index, batch in enumerate(original_errors(loader)):
-        if max_batches is not None and index >= max_batches:
-            break
-        batch = to_device(batch, device)
-        with precision.autocast(device):
-            logits = stage.part(*stage.frozen_inputs(batch))
-        target = stage.target(batch)
-        keep = target != 0
-        matrix.update(logits.argmax(1)[keep], target[keep])
-    set_train_mode(stage.model, stage.trainable, was_training)
-    return matrix
 
 
 # --- the stage runner --------------------------------------------------------------------------
@@ -236,12 +149,12 @@ class StageRunner:
 
     def run(self) -> StageResult:
         """Skip (finished), or set up, restore or start, loop, and finish the stage."""
-        payload = self._own_checkpoint()
-        if payload is not None and payload.get("complete"):
-            return self._skip_complete(payload)
+        resumed = own_checkpoint(self.place, resume=self.resume, overwrite=self.overwrite, in_store=self.in_store)
+        if resumed is not None and resumed.complete:
+            return self._skip_complete(resumed)
         seed_everything(self.recipe.train.seed)
-        state = self.prepare(payload)
-        self._begin(state, payload)  # the inputs are valid: only now is anything replaced
+        state = self.prepare(resumed)
+        self._begin(state, resumed)  # the inputs are valid: only now is anything replaced
         callbacks = self.callbacks()
         with StopSignals(f"stage {self.config.name!r}") as signals:
             try:
@@ -257,8 +170,8 @@ class StageRunner:
             if reason is not None:
                 self.checkpoint(state, complete=False)
                 self.log.write("stopped", iteration=state.iteration, reason=reason)
-            if signals.received:
-                self._say_interrupted(signals.received, state)
+            if signals.received or (reason is not None and not reason.startswith("stop_after=")):
+                self._say_interrupted(signals.received or reason, state)  # every rank stops, not only the signalled
         return self._result(state, complete=reason is None)
 
     def callbacks(self) -> list[cb.Callback]:
@@ -335,44 +248,15 @@ class StageRunner:
 
     # -- resume, skip, fresh start --------------------------------------------------------------
 
-    def _own_checkpoint(self) -> dict[str, Any] | None:
-        """The stage's own checkpoint when resuming (always in the stage store) and there is one;
-        refused when it was written for another fingerprint. A fresh run never replaces one unless
-        ``overwrite``."""
-        if not self.ckpt_path.is_file():
-            return None
-        if not (self.resume or self.in_store):
-            if not self.overwrite:
-                raise OutputExists(f"{self.ckpt_path} exists (stage {self.config.name!r}): continue it with --resume, "
-                                   "replace it with --overwrite, or train into another --out folder")
-            return None
-        payload = load_checkpoint(self.ckpt_path)
-        self._check_fingerprint(payload)
-        return payload
-
-    def _check_fingerprint(self, payload: dict[str, Any]) -> None:
-        recorded = payload.get("fingerprint")
-        if not isinstance(recorded, dict):
-            raise ResumeRefused(f"cannot resume stage {self.config.name!r} from {self.ckpt_path}: it records no stage "
-                                "fingerprint (written by an older pyfu), so it cannot be checked against the recipe; "
-                                "train into a new --out folder")
-        old = StageFingerprint.from_payload(recorded)
-        if old.digest != self.fingerprint.digest:
-            raise ResumeRefused(
-                f"cannot resume stage {self.config.name!r} from {self.ckpt_path}: the recipe changed what determines "
-                f"the stage's result (fingerprint {old.digest} -> {self.fingerprint.digest}); changed, checkpoint -> "
-                f"recipe:\n{format_diff(old.diff(self.fingerprint))}\n"
-                "undo these changes to resume, or train into a new --out folder")
-
-    def _skip_complete(self, payload: dict[str, Any]) -> StageResult:
+    def _skip_complete(self, record: CheckpointRecord) -> StageResult:
         if self.ctx.is_main:
             what = "reusing it" if self.in_store else "skipping"
             print(f"[{self.config.name}] already complete in {self.ckpt_path}; {what}", file=sys.stderr)
-        return StageResult(self.config.name, self.dir, self.ckpt_path, True, int(payload["iteration"]),
-                           int(payload["max_iterations"]), dict(payload.get("valid", {})), skipped=True,
+        return StageResult(self.config.name, self.dir, self.ckpt_path, True, int(record.iteration),
+                           int(record.max_iterations), dict(record.valid), skipped=True,
                            reused=self.in_store, fingerprint=self.fingerprint)
 
-    def _begin(self, state: StageState, payload: dict[str, Any] | None) -> None:
+    def _begin(self, state: StageState, resumed: CheckpointRecord | None) -> None:
         """Rank 0 tidies the folder (stale temporaries; on resume the log cut back to the checkpoint's
         iteration; fresh, the previous run's files), then the ``resume`` or ``start`` record."""
         ctx = self.ctx
@@ -380,28 +264,28 @@ class StageRunner:
             prepare_output_dir(self.dir, "stage folder")
             for tmp in stale_temporaries(self.dir):
                 tmp.unlink(missing_ok=True)
-            if payload is not None:
-                self.log.truncate_after(int(payload["iteration"]))
+            if resumed is not None:
+                self.log.truncate_after(int(resumed.iteration))
             else:
                 for old in (self.ckpt_path, self.dir / "curves.png"):
                     old.unlink(missing_ok=True)
                 self.log.reset()
         barrier(ctx)
-        if payload is not None:
-            self._restore(state, payload)
+        if resumed is not None:
+            self._restore(state, resumed)
         else:
             self._start(state)
 
-    def _restore(self, state: StageState, payload: dict[str, Any]) -> None:
+    def _restore(self, state: StageState, record: CheckpointRecord) -> None:
         """Optimizer, schedule, scaler, iteration and this rank's RNG state from the resume checkpoint."""
         ctx, seed = self.ctx, self.recipe.train.seed
-        state.optimizer.load_state_dict(payload["optimizer"])
-        state.schedule.load_state_dict(payload["schedule"])
-        if payload.get("scaler"):
-            state.scaler.load_state_dict(payload["scaler"])
-        state.iteration = int(payload["iteration"])
-        state.valid = dict(payload.get("valid", {}))
-        rng = payload.get("rng", [])
+        state.optimizer.load_state_dict(record.optimizer)
+        state.schedule.load_state_dict(record.schedule)
+        if record.scaler:
+            state.scaler.load_state_dict(record.scaler)
+        state.iteration = int(record.iteration)
+        state.valid = dict(record.valid)
+        rng = record.rng
         if len(rng) == ctx.world_size:
             restore_rng(rng[ctx.rank])
         else:
@@ -425,17 +309,17 @@ class StageRunner:
 
     # -- set-up ---------------------------------------------------------------------------------
 
-    def prepare(self, payload: dict[str, Any] | None) -> StageState:
+    def prepare(self, resumed: CheckpointRecord | None) -> StageState:
         """Model, hand-over, freezing, optimizer, data, schedule, scaler, class weights, DDP, validation data."""
         cfg, ctx = self.config, self.ctx
         model = self.model_factory(self.recipe).to(ctx.device)
         stage = build_stage(cfg, model)
-        if payload is None:
+        if resumed is None:
             handover = hand_over(self.recipe, model, stage, self.place.source)
             frozen = freeze(model, stage, handover)
         else:  # resuming: the stage's own state and its recorded hand-over
-            load_model_state(model, payload["model"], strict=True, source=f"checkpoint {self.ckpt_path}")
-            recorded = HandOver.from_payload(payload["handover"])
+            load_model_state(model, resumed.model, strict=True, source=f"checkpoint {self.ckpt_path}")
+            recorded = HandOver.from_payload(resumed.handover)
             handover = HandOver(recorded.modules, dict(recorded.digests), source=recorded.source)
             frozen = freeze(model, stage, handover)
             handover.initial.update(recorded.initial)  # the initial state recorded at the stage's start
