@@ -20,7 +20,7 @@ What goes in (as recipe path → value, dict leaves flattened to dotted paths):
 
 What stays out, because it cannot change the result: output paths (``train.out_dir``,
 ``--out``), ``name``/``description``, logging (``train.log_every``, ``train.progress``),
-``train.threads``, ``train.device``'s index, and per stage ``checkpoint_every``, ``val_every``,
+``train.threads``, ``train.device``'s index, ``model.guard``, and per stage ``checkpoint_every``, ``val_every``,
 ``val_batches`` and ``init_from``'s path (its checkpoint's fingerprint is in ``upstream``).
 """
 
@@ -41,7 +41,10 @@ VERSION = 1
 #: Stage keys that may change between runs without changing the stage's result.
 FREE_STAGE_KEYS = frozenset({"checkpoint_every", "val_every", "val_batches", "init_from"})
 
-#: Model keys each stage's result depends on (``None``: the whole model section).
+#: Model keys that never change a result (when the run-time guard checks outputs).
+FREE_MODEL_KEYS = frozenset({"guard"})
+
+#: Model keys each stage's result depends on (``None``: the whole model section but the free keys).
 MODEL_KEYS: dict[str, tuple[str, ...] | None] = {
     "lidar": ("num_classes", "checkpoint", "lidar_backbone"),
     "camera": ("num_classes", "checkpoint", "lidar_backbone", "camera_backbone"),
@@ -102,7 +105,7 @@ def stage_fingerprint(recipe: Recipe, stage: int | str, upstream: Mapping[str, s
     parts.update(_flatten("data", recipe.data.model_dump(mode="json")))
     model = recipe.model.model_dump(mode="json")
     keys = MODEL_KEYS[config.name]
-    for key in (sorted(model) if keys is None else keys):
+    for key in (sorted(set(model) - FREE_MODEL_KEYS) if keys is None else keys):
         parts.update(_flatten(f"model.{key}", model.get(key)))
     stage_dump = {k: v for k, v in config.model_dump(mode="json").items() if k not in FREE_STAGE_KEYS}
     parts.update(_flatten(f"train.stages[{index}]", stage_dump))
