@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .evaluate import ScanPrediction
+from .inference import ScanPrediction
 from .specs import Crop
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -72,16 +72,16 @@ def comparison_figure(scan: ScanPrediction, labels: Any, crop: Crop, out_path: P
 
 def write_comparisons(recipe: Any, checkpoint: str, out_dir: Path, *, count: int, batch_size: int = 4) -> list[Path]:
     """Comparison pictures of the first ``count`` validation scans of a fused checkpoint."""
-    from .evaluate import evaluation_loader, load_trained_model, predict_scans
     from .data.label_config import DATASET_LABEL_CONFIG, load_label_config
+    from .inference import evaluation_loader, load_trained_model, predict_scans
+    from .train.data_feed import DataSource
     from .train.distributed import resolve_device
-    from .train.engine import DataHooks
 
     device = resolve_device(recipe.train.device)
     loaded = load_trained_model(recipe, checkpoint, device)
     crop = recipe.data.overlap.crop()
     labels = load_label_config(recipe.data.label_config or DATASET_LABEL_CONFIG[recipe.data.dataset])
-    loader = evaluation_loader(recipe, "valid", "fusion", DataHooks.default(), batch_size)
+    loader = evaluation_loader(recipe, "valid", "fusion", DataSource.default(), batch_size)
     written = []
     batches = -(-count // batch_size)
     for scan in predict_scans(loaded, loader, crop, recipe.model.num_classes, device=device, max_batches=batches):
