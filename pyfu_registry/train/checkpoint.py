@@ -32,6 +32,10 @@ class CheckpointError(PyfuError):
     """A checkpoint that is missing, unreadable or does not fit the model."""
 
 
+class CheckpointWriteError(CheckpointError, OSError):
+    """A checkpoint that could not be written (full disk, read-only folder); the previous one stands."""
+
+
 _PLAIN = (str, int, float, bool, type(None))
 
 
@@ -63,7 +67,7 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as error:
-        raise CheckpointError(f"cannot write checkpoint {path}: {_cause(error)}") from error
+        raise CheckpointWriteError(f"cannot write checkpoint {path}: {_cause(error)}") from error
     try:
         with os.fdopen(fd, "wb") as handle:
             torch.save(dict(payload, format=FORMAT), handle)
@@ -73,7 +77,7 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     except (OSError, RuntimeError) as error:  # torch reports a failed write as RuntimeError (inline_container)
         Path(tmp).unlink(missing_ok=True)
         kept = "the previous checkpoint is unchanged" if path.is_file() else "no checkpoint was written"
-        raise CheckpointError(f"cannot write checkpoint {path}: {_cause(error)}; {kept}") from error
+        raise CheckpointWriteError(f"cannot write checkpoint {path}: {_cause(error)}; {kept}") from error
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

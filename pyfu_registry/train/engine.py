@@ -109,14 +109,15 @@ def recipe_payload(recipe: Recipe) -> dict[str, Any]:
 
 
 def batch_report(batch: dict) -> str:
-    """Which input tensors of a batch hold non-finite values, and the files of its scans."""
+    """Why a loss may not be finite: the batch's input tensors holding NaN/inf and its scan files,
+    else (inputs finite) the learning rate or the precision."""
     bad = [f"{k} ({int((~torch.isfinite(v)).sum())} non-finite)" for k, v in batch.items()
            if isinstance(v, torch.Tensor) and v.is_floating_point() and not bool(torch.isfinite(v).all())]
     files = [str(m.get("scan") or m.get("image") or m) for m in batch.get("meta", []) if isinstance(m, dict)]
     where = f" of scans {', '.join(files)}" if files else ""
     if bad:
         return f"the batch's inputs are not finite: {', '.join(bad)}{where}; check those files and stats.json"
-    return f"the batch's inputs{where} are finite"
+    return f"the batch's inputs{where} are finite: lower the learning rate or use fp32"
 
 
 # --- the stage runner --------------------------------------------------------------------------
@@ -212,7 +213,7 @@ class StageRunner:
         loss = weighted_cross_entropy(logits, state.stage.target(batch), state.weight_tensor)
         if not torch.isfinite(loss):
             raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {state.iteration}; "
-                            f"{batch_report(batch)}; if they are, lower the learning rate or use fp32")
+                            f"{batch_report(batch)}")
         state.optimizer.zero_grad(set_to_none=True)
         state.scaler.scale(loss).backward()
         if cfg.grad_clip:
