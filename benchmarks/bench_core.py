@@ -1,11 +1,16 @@
-"""Core benchmark: static validation time, build time, and the forward time of the
-resolver-built model versus the same modules wired by hand in plain PyTorch.
+"""Core benchmark: static validation time, build time, the forward time of the resolver-built
+model versus the same modules wired by hand in plain PyTorch, and the run-time guard's cost.
 
     .venv/bin/python benchmarks/bench_core.py [--recipe recipes/demo_cpu.yaml] [--batch 4] [--repeats 20]
+    .venv/bin/python benchmarks/bench_core.py --validate-only --recipe recipes/paper/semantic_kitti_pfb_pfh_brb_bb.yaml
 
 The hand-wired forward calls the very same leaf modules (backbones, alignment IRBs, fusion
 blocks, aggregation convs, head, classifier) with the data flow written out inline, so the
-ratio measures what the resolver's wiring costs. Both outputs are checked to be identical.
+ratio measures what the resolver's wiring costs; both run without the guard
+(``model.guard: off``). The guarded model (``model.guard: first``, the default) has the same
+weights; after its first call the guard only compares input shapes with those it checked.
+All outputs are checked to be identical. ``--validate-only`` times static validation alone
+(for full-size paper recipes, whose forward is too slow for a CPU).
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ def main() -> None:
     parser.add_argument("--recipe", default=str(REPO / "recipes" / "demo_cpu.yaml"))
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--validate-only", action="store_true", help="time static validation only")
     parser.add_argument("--threads", type=int, default=0,
                         help="torch intra-op threads (0: torch's default; 1 is steadier on a busy 2-core machine)")
     args = parser.parse_args()
@@ -66,35 +72,50 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     recipe = load_recipe(args.recipe)
+    if args.validate_only:
+        validate_s = median_time(lambda: validate_recipe(recipe), args.repeats)
+        print(f"recipe {recipe.name}: static validation {validate_s * 1e3:.2f} ms (median of {args.repeats})")
+        return
     if recipe.model.fusion is None or not recipe.model.late_fusion and recipe.model.head.name != "pyramid_fusion":
         raise SystemExit("this benchmark wires PFB + PFH by hand: use a pfb_pfh recipe")
     validate_s = median_time(lambda: validate_recipe(recipe), args.repeats)
     build_s = median_time(lambda: build_model(recipe), max(3, args.repeats // 4))
-    model = build_model(recipe).eval()
+    model = build_model(load_recipe(args.recipe, ["model.guard=off"])).eval()
+    guarded = build_model(load_recipe(args.recipe, ["model.guard=first"])).eval()
+    guarded.load_state_dict(model.state_dict())
     plan = validate_recipe(recipe)
     b = args.batch
     inputs = (torch.randn(b, 5, *plan.graph_input.range_hw), torch.randn(b, 3, *plan.graph_input.camera_hw),
               torch.cat([torch.rand(b, 2, *plan.crop.size) * 2 - 1, (torch.rand(b, 1, *plan.crop.size) > 0.3).float()], 1))
     with torch.inference_mode():
-        assert torch.equal(model(*inputs).logits, hand_wired_forward(model, *inputs)), "outputs differ"
-        # alternate call by call, so drift in machine load affects both alike
-        resolver, by_hand = [], []
+        start = time.perf_counter()
+        first_guarded = guarded(*inputs).logits  # the call that checks every plugin module
+        first_guarded_s = time.perf_counter() - start
+        reference = model(*inputs).logits
+        assert torch.equal(reference, hand_wired_forward(model, *inputs)), "outputs differ"
+        assert torch.equal(reference, first_guarded), "guarded outputs differ"
+        # alternate call by call, so drift in machine load affects all alike
+        resolver, by_hand, with_guard = [], [], []
         for _ in range(2):
-            model(*inputs), hand_wired_forward(model, *inputs)  # warm-up
+            model(*inputs), hand_wired_forward(model, *inputs), guarded(*inputs)  # warm-up
         for _ in range(args.repeats):
             for times, forward in ((resolver, lambda: model(*inputs)),
-                                   (by_hand, lambda: hand_wired_forward(model, *inputs))):
+                                   (by_hand, lambda: hand_wired_forward(model, *inputs)),
+                                   (with_guard, lambda: guarded(*inputs))):
                 start = time.perf_counter()
                 forward()
                 times.append(time.perf_counter() - start)
-    resolver_s, hand_s = statistics.median(resolver), statistics.median(by_hand)
+    resolver_s, hand_s, guarded_s = statistics.median(resolver), statistics.median(by_hand), statistics.median(with_guard)
     print(f"recipe {recipe.name}, batch {b}, torch {torch.__version__}, {torch.get_num_threads()} threads")
-    print(f"{'measure':<34}{'time':>12}")
-    print(f"{'static validation':<34}{validate_s * 1e3:>10.2f} ms")
-    print(f"{'build (allocate + init weights)':<34}{build_s * 1e3:>10.2f} ms")
-    print(f"{'forward, resolver-built model':<34}{resolver_s * 1e3:>10.2f} ms")
-    print(f"{'forward, same modules by hand':<34}{hand_s * 1e3:>10.2f} ms")
-    print(f"{'ratio resolver / hand (goal <= 1.02)':<34}{resolver_s / hand_s:>12.3f}")
+    print(f"{'measure':<42}{'time':>12}")
+    print(f"{'static validation':<42}{validate_s * 1e3:>10.2f} ms")
+    print(f"{'build (allocate + init weights)':<42}{build_s * 1e3:>10.2f} ms")
+    print(f"{'forward, resolver-built model':<42}{resolver_s * 1e3:>10.2f} ms")
+    print(f"{'forward, same modules by hand':<42}{hand_s * 1e3:>10.2f} ms")
+    print(f"{'ratio resolver / hand (goal <= 1.02)':<42}{resolver_s / hand_s:>12.3f}")
+    print(f"{'first forward, guarded (checks, warm-up)':<42}{first_guarded_s * 1e3:>10.2f} ms")
+    print(f"{'forward, guarded (model.guard first)':<42}{guarded_s * 1e3:>10.2f} ms")
+    print(f"{'ratio guarded / unguarded (goal <= 1.01)':<42}{guarded_s / resolver_s:>12.3f}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ declares an entry point naming a module, the module implements the ``pyfu_plugin
 a class that breaks the interface or targets another API version is recorded as broken and
 the rest still load; two distributions registering one ``(kind, name)`` are a conflict that
 a qualified name ``dist:name`` resolves; names listed in ``PYFU_DISABLE_PLUGINS`` (or the
-CLI's ``--disable-plugin``) are skipped.
+CLI's ``--disable-plugin``) are skipped: a plugin name skips that plugin, an entry-point name
+skips the whole entry point without importing it (so a broken one can be switched off), and a
+name that matches neither is an error with the closest names.
 """
 
 from __future__ import annotations
@@ -83,6 +85,8 @@ class Registry:
     plugins: dict[tuple[str, str], list[PluginInfo]] = field(default_factory=dict)
     broken: list[BrokenPlugin] = field(default_factory=list)
     disabled: list[PluginInfo] = field(default_factory=list)
+    #: Entry points named in the disabled set: not even imported (so a broken one can be switched off).
+    disabled_entry_points: list[Source] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._manager = pluggy.PluginManager(hookspecs.PROJECT)
@@ -106,6 +110,9 @@ class Registry:
             distribution=dist.metadata["Name"] if dist else "unknown",
             version=dist.version if dist else "unknown",
         )
+        if {entry_point.name, f"{source.distribution}:{entry_point.name}"} & self.disabled_names:
+            self.disabled_entry_points.append(source)
+            return
         try:
             module = entry_point.load()
         except Exception as error:  # noqa: BLE001 - isolation: one broken plugin must not stop the rest
@@ -224,6 +231,22 @@ class Registry:
         """``(kind, name)`` pairs registered by more than one distribution."""
         return {key: infos for key, infos in self.plugins.items() if len(infos) > 1}
 
+    def disable_targets(self) -> set[str]:
+        """Every name the disabled set may use: plugin and entry-point names, bare and ``dist:name``."""
+        targets: set[str] = set()
+        for info in [*self.all(), *self.disabled]:
+            targets |= {info.name, info.qualified_name}
+        for entry_point, distribution in [*((s.entry_point, s.distribution) for s in self.disabled_entry_points),
+                                          *((b.entry_point, b.distribution) for b in self.broken),
+                                          *((s.entry_point, s.distribution) for s in self._sources.values())]:
+            name = entry_point.split(" ")[0]
+            targets |= {name, f"{distribution}:{name}"}
+        return targets
+
+    def unknown_disabled(self) -> list[str]:
+        """Names in the disabled set that match no plugin and no entry point (a typo, usually)."""
+        return sorted(self.disabled_names - self.disable_targets())
+
     def distributions(self) -> dict[str, str]:
         """Distribution name → version for every distribution that provided a usable plugin."""
         return {i.distribution: i.version for i in self.all()}
@@ -259,7 +282,15 @@ def get_registry() -> Registry:
     disabled = disabled_from_env()
     if disabled not in _REGISTRY:
         _REGISTRY[disabled] = Registry.discover(disabled)
-    return _REGISTRY[disabled]
+    registry = _REGISTRY[disabled]
+    unknown = registry.unknown_disabled()
+    if unknown:
+        targets = sorted(registry.disable_targets())
+        hints = [f"{n!r} (did you mean {' or '.join(repr(c) for c in difflib.get_close_matches(n, targets, 2, 0.5))}?)"
+                 if difflib.get_close_matches(n, targets, 1, 0.5) else repr(n) for n in unknown]
+        raise PluginError(f"{DISABLE_ENV} / --disable-plugin names {', '.join(hints)}: no installed plugin or "
+                          f"entry point has that name; see `pyfu plugins list`")
+    return registry
 
 
 def reset_registry() -> None:

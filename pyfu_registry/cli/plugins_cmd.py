@@ -82,6 +82,7 @@ def _doctor(args: argparse.Namespace) -> int:
         "conflicts": [{"kind": k, "name": n, "candidates": [i.qualified_name for i in infos]}
                       for (k, n), infos in conflicts.items()],
         "disabled": [i.qualified_name for i in registry.disabled],
+        "disabled_entry_points": [f"{e.distribution}:{e.entry_point}" for e in registry.disabled_entry_points],
     }
     if args.json:
         print_json(report)
@@ -94,6 +95,9 @@ def _doctor(args: argparse.Namespace) -> int:
                   f"recipes must use a qualified name")
         for info in registry.disabled:
             print(f"DISABLED  {info.kind} {info.qualified_name} (by {DISABLE_ENV} or --disable-plugin)")
-        if not (registry.broken or conflicts or registry.disabled):
+        for source in registry.disabled_entry_points:
+            print(f"DISABLED  entry point {source.entry_point} of {source.distribution} {source.version} "
+                  f"(not imported; by {DISABLE_ENV} or --disable-plugin)")
+        if not (registry.broken or conflicts or registry.disabled or registry.disabled_entry_points):
             print("no problems found")
     return 1 if registry.broken or conflicts else 0

@@ -4,15 +4,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
+from ..recipe.section import Section
 from ..specs import Crop
-
-
-class Section(BaseModel):
-    """Base of recipe sections: unknown keys are an error."""
-
-    model_config = ConfigDict(extra="forbid")
 
 
 class RangeImageConfig(Section):

@@ -13,7 +13,7 @@ from pydantic import ValidationError
 
 from ..contracts import spec_breaches
 from ..data.config import DATASET_NUM_CLASSES
-from ..errors import PluginError, Problem, RecipeError, SpecError
+from ..errors import PluginError, Problem, PyfuError, RecipeError, SpecError
 from ..interfaces import KINDS, PluginParams
 from ..recipe.loader import problems_from_validation
 from ..recipe.schema import LateFusionConfig, PluginRef, Recipe
@@ -221,6 +221,12 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     if plan is None or plan.camera_spec is None:
         _resolve_remaining(v, recipe)
     _check_stages(v, recipe)
+    _check_backbone_classes(v, recipe)
+    _check_train(v, recipe)
+    if model.late_fusion is not None and model.late_fusion.grid_stride is not None and model.fusion is not None:
+        v.problem("model.late_fusion.grid_stride", "is used only for late fusion alone: with model.fusion the "
+                                                   "late-fusion modules work on the finest PFB level's grid",
+                  "remove model.late_fusion.grid_stride, or set model.fusion.levels[0].grid_stride")
     if v.problems or plan is None:
         raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.name)
     plan.nodes = graph_nodes(plan)
@@ -305,6 +311,50 @@ def _check_stages(v: _Validator, recipe: Recipe) -> None:
             v.problem(path, "a camera stage needs model.camera_backbone")
         if stage.name == "fusion" and model.fusion is None and model.late_fusion is None:
             v.problem(path, "a fusion stage needs model.fusion or model.late_fusion (this recipe is lidar-only)")
+
+
+def _camera_label_classes(v: _Validator, recipe: Recipe) -> int | None:
+    """Classes of the camera labels the camera stage trains on (KITTI semantic or the data set's own)."""
+    from ..data.label_config import load_label_config  # only recipes with a camera stage need it
+
+    data = recipe.data
+    name, path = ("cityscapes", "data.camera_root") if data.camera_root else \
+        (data.label_config or data.dataset, "data.label_config" if data.label_config else "data.dataset")
+    try:
+        return load_label_config(name).num_classes
+    except PyfuError as error:
+        v.problem(path, f"the camera stage's label set cannot be read: {error}")
+        return None
+
+
+def _check_backbone_classes(v: _Validator, recipe: Recipe) -> None:
+    """A backbone's own ``num_classes`` must be the label set its stage trains on: the point labels
+    (``model.num_classes``) for the lidar, the camera labels for a camera stage."""
+    model = recipe.model
+    lidar_classes = model.lidar_backbone.num_classes
+    if lidar_classes is not None and lidar_classes != model.num_classes:
+        v.problem("model.lidar_backbone.num_classes", f"{lidar_classes} classes, but the lidar backbone trains on the "
+                                                      f"point labels' {model.num_classes} (model.num_classes)",
+                  "remove it (the lidar backbone always uses model.num_classes) or make the two equal")
+    camera = model.camera_backbone
+    if camera is None or not any(stage.name == "camera" for stage in recipe.train.stages):
+        return
+    expected = _camera_label_classes(v, recipe)
+    given = camera.num_classes or model.num_classes
+    if expected is not None and given != expected:
+        source = "data.camera_root (KITTI semantic)" if recipe.data.camera_root else f"data set {recipe.data.dataset!r}"
+        where = "model.camera_backbone.num_classes" if camera.num_classes else "model.num_classes"
+        v.problem(where, f"the camera backbone would predict {given} classes, but the camera stage trains on the "
+                         f"camera labels of {source}, which have {expected} (ignore class included)",
+                  f"set model.camera_backbone.num_classes: {expected}")
+
+
+def _check_train(v: _Validator, recipe: Recipe) -> None:
+    """Training settings that cannot work together, found before any stage starts."""
+    train = recipe.train
+    if train.precision == "fp16" and train.device.split(":")[0] == "cpu":
+        v.problem("train.precision", "fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu",
+                  "use bf16 or fp32 on the CPU")
 
 
 def graph_nodes(plan: GraphPlan) -> list[Node]:

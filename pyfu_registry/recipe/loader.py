@@ -19,22 +19,83 @@ from .paths import format_path, parse_path
 from .schema import Recipe
 
 
+#: Recipes are small: a larger file is refused before it is read (a 30 MB one took 17 s and 1.2 GB).
+MAX_RECIPE_BYTES = 1 << 20
+#: Nesting deeper than this is no recipe (the schema's deepest path has six levels).
+MAX_RECIPE_DEPTH = 32
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a mapping key given twice, naming both lines."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict[Any, Any]:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # ``<<: *base`` keys may be overridden
+                continue
+            key = self.construct_object(key_node, deep=True)
+            if not isinstance(key, (str, int, float, bool)):
+                continue
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (lines {seen[key]} and {line}); give each key once",
+                    key_node.start_mark)
+            seen[key] = line
+        return super().construct_mapping(node, deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _UniqueKeyLoader.construct_mapping)
+
+
+def _depth(value: Any) -> int:
+    """Nesting depth of mappings and lists (iterative: a deep file must not exhaust the stack)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        node, level = stack.pop()
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        for child in children:
+            if isinstance(child, (dict, list)):
+                deepest = max(deepest, level + 1)
+                if deepest > MAX_RECIPE_DEPTH:
+                    return deepest
+                stack.append((child, level + 1))
+    return deepest
+
+
 def read_yaml(path: Path) -> dict[str, Any]:
-    """One YAML mapping from ``path``; errors name the file (and line)."""
+    """One YAML mapping from ``path``; errors name the file (and line).
+
+    The file must be UTF-8 text of at most :data:`MAX_RECIPE_BYTES`, nested at most
+    :data:`MAX_RECIPE_DEPTH` levels, with every mapping key given once.
+    """
+    def fail(message: str) -> RecipeError:
+        return RecipeError(Problem("", message), str(path))
+
     try:
+        size = path.stat().st_size
+        if size > MAX_RECIPE_BYTES:
+            raise fail(f"{path} is {size / 2**20:.1f} MiB; a recipe is at most {MAX_RECIPE_BYTES >> 20} MiB of YAML")
         text = path.read_text(encoding="utf-8")
     except OSError as error:
-        raise RecipeError(Problem("", f"cannot read recipe file {path}: {error.strerror or error}"), str(path)) from None
+        raise fail(f"cannot read recipe file {path}: {error.strerror or error}") from None
+    except UnicodeDecodeError as error:
+        line = path.read_bytes()[:error.start].count(b"\n") + 1
+        raise fail(f"{path} is not UTF-8 text (byte {error.start}, line {line}): a recipe is a YAML text file") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
-        raise RecipeError(Problem("", f"{path} is not valid YAML{where}: {getattr(error, 'problem', error)}"), str(path)) from None
+        raise fail(f"{path} is not valid YAML{where}: {getattr(error, 'problem', None) or error}") from None
+    except RecursionError:
+        raise fail(f"{path} is nested too deeply to be a recipe") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
-        raise RecipeError(Problem("", f"{path} must hold a mapping at the top level, not {type(data).__name__}"), str(path))
+        raise fail(f"{path} must hold a mapping at the top level, not {type(data).__name__}")
+    if _depth(data) > MAX_RECIPE_DEPTH:
+        raise fail(f"{path} nests mappings or lists more than {MAX_RECIPE_DEPTH} levels deep; no recipe does")
     return data
 
 

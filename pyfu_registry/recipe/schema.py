@@ -8,10 +8,14 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, PositiveInt, field_validator
 
-from ..data.config import DataConfig, Section
+from ..data.config import DataConfig
 from ..train.config import TrainConfig
+from .section import Section
+
+#: A per-axis (rows, columns) stride of positive integers.
+GridStride = tuple[PositiveInt, PositiveInt]
 
 
 class PluginRef(Section):
@@ -31,7 +35,14 @@ class PluginRef(Section):
 
 
 class BackboneRef(PluginRef):
-    """A backbone plugin, optionally with a local checkpoint to load (never a URL)."""
+    """A backbone plugin, optionally with a local checkpoint to load (never a URL).
+
+    ``num_classes``: classes of the backbone's own logits. The lidar backbone's are always
+    ``model.num_classes`` (it trains on the point labels): give it only to say so. The camera
+    backbone's default to ``model.num_classes`` and must equal the camera labels' class count
+    when a camera stage trains it (e.g. 20 for the synthetic set, 20 for KITTI semantic via
+    ``data.camera_root``); validation checks both.
+    """
 
     checkpoint: str | None = None
     num_classes: int | None = Field(None, ge=1)
@@ -47,7 +58,7 @@ class BackboneRef(PluginRef):
 class LevelConfig(Section):
     """One Pyramid Fusion Backbone level: output grid on the crop and the fusion block."""
 
-    grid_stride: tuple[int, int]
+    grid_stride: GridStride
     block: PluginRef = PluginRef(name="irb")
 
 
@@ -61,13 +72,14 @@ class FusionConfig(Section):
 class LateFusionConfig(Section):
     """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final).
 
-    ``channels`` defaults to the PFB's channels; ``grid_stride`` is used only without a PFB
-    (late fusion alone), where it defaults to the lidar backbone's ``final`` stride.
+    ``channels`` defaults to the PFB's channels; ``grid_stride`` is for late fusion alone (no
+    PFB), where it defaults to the lidar backbone's ``final`` stride; with a PFB it is refused,
+    since late fusion then works on the finest PFB grid.
     """
 
     block: PluginRef = PluginRef(name="irb")
     channels: int | None = Field(None, ge=1)
-    grid_stride: tuple[int, int] | None = None
+    grid_stride: GridStride | None = None
 
 
 class ModelConfig(Section):

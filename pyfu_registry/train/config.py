@@ -13,7 +13,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from ..data.config import Section
+from ..recipe.section import Section
 
 StageName = Literal["lidar", "camera", "fusion"]
 
