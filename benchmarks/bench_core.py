@@ -25,6 +25,7 @@ import torch.nn.functional as F
 
 from pyfu_registry import build_model, load_recipe, validate_recipe
 from pyfu_registry.geometry.resample import pool_mapping, resample_to_crop, resample_to_size, sample_camera_features
+from pyfu_registry.graph.guard import ContractGuard
 from pyfu_registry.graph.modules import PyFuModel
 from timing import median_time  # benchmarks/timing.py, beside this script
 
@@ -57,6 +58,26 @@ def hand_wired_forward(model: PyFuModel, range_image, camera_image, mapping):
     lidar_final = resample_to_crop(lidar.final, lf_lidar.secondary_stride, crop, lf_lidar.grid_stride)
     features = lf_lidar.block(torch.cat([features, lf_lidar.align(lidar_final)], 1))
     return F.interpolate(net.classifier(features), size=crop.size, mode="bilinear", align_corners=False)
+
+
+def guard_seconds_per_forward(model: PyFuModel, inputs: tuple, repeats: int) -> tuple[int, float]:
+    """The guards' own time in one forward after the first: each guard called on the very
+    arguments and result it saw (a direct measure, unlike the difference of two noisy forwards)."""
+    calls: list[tuple[ContractGuard, torch.nn.Module, tuple, object]] = []
+    hooks = []
+    for module in model.modules():
+        for guard in [h for h in module._forward_hooks.values() if isinstance(h, ContractGuard)]:
+            hooks.append(module.register_forward_hook(
+                lambda m, a, r, g=guard: calls.append((g, m, a, r)) if not any(c[0] is g for c in calls) else None))
+    model(*inputs)
+    for hook in hooks:
+        hook.remove()
+
+    def all_guards() -> None:
+        for guard, module, args, result in calls:
+            guard(module, args, result)
+
+    return len(calls), median_time(all_guards, repeats * 10)
 
 
 def main() -> None:
@@ -105,6 +126,7 @@ def main() -> None:
                 start = time.perf_counter()
                 forward()
                 times.append(time.perf_counter() - start)
+        guard_count, guard_s = guard_seconds_per_forward(guarded, inputs, args.repeats)
     resolver_s, hand_s, guarded_s = statistics.median(resolver), statistics.median(by_hand), statistics.median(with_guard)
     print(f"recipe {recipe.name}, batch {b}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     print(f"{'measure':<42}{'time':>12}")
@@ -116,6 +138,8 @@ def main() -> None:
     print(f"{'first forward, guarded (checks, warm-up)':<42}{first_guarded_s * 1e3:>10.2f} ms")
     print(f"{'forward, guarded (model.guard first)':<42}{guarded_s * 1e3:>10.2f} ms")
     print(f"{'ratio guarded / unguarded (goal <= 1.01)':<42}{guarded_s / resolver_s:>12.3f}")
+    print(f"{f'guards own time per forward ({guard_count} guards)':<42}{guard_s * 1e6:>10.1f} us")
+    print(f"{'guards own time / unguarded forward':<42}{guard_s / resolver_s * 100:>11.4f}%")
 
 
 if __name__ == "__main__":
