@@ -5,9 +5,12 @@ declares an entry point naming a module, the module implements the ``pyfu_plugin
 (:mod:`pyfu_registry.hookspecs`) and returns plugin classes. A module that fails to import,
 a class that breaks the interface or targets another API version is recorded as broken and
 the rest still load; two distributions registering one ``(kind, name)`` are a conflict that
-a qualified name ``dist:name`` resolves; names listed in ``PYFU_DISABLE_PLUGINS`` (or the
+a qualified name ``dist:name`` resolves, except that a built-in plugin (of
+:data:`PROJECT_DISTRIBUTION`) keeps its bare name and only the other one needs its
+qualified name (it is *shadowed*); names listed in ``PYFU_DISABLE_PLUGINS`` (or the
 CLI's ``--disable-plugin``) are skipped: a plugin name skips that plugin, an entry-point name
-skips the whole entry point without importing it (so a broken one can be switched off), and a
+disables every plugin of that entry point and ignores its load failures (so a broken one can
+be switched off), and a
 name that matches neither is an error with the closest names.
 """
 
@@ -28,6 +31,9 @@ from .interfaces import KIND_BASES, KINDS, PLUGIN_API_VERSION, Plugin, PluginPar
 
 ENTRY_POINT_GROUP = "pyfu.plugins"
 DISABLE_ENV = "PYFU_DISABLE_PLUGINS"
+#: The project's own distribution: its plugins keep their bare names when another distribution
+#: registers the same ``(kind, name)``, so shipped recipes stay valid whatever else is installed.
+PROJECT_DISTRIBUTION = "pyfu-registry"
 
 
 @dataclass(frozen=True)
@@ -85,13 +91,15 @@ class Registry:
     plugins: dict[tuple[str, str], list[PluginInfo]] = field(default_factory=dict)
     broken: list[BrokenPlugin] = field(default_factory=list)
     disabled: list[PluginInfo] = field(default_factory=list)
-    #: Entry points named in the disabled set: not even imported (so a broken one can be switched off).
-    disabled_entry_points: list[Source] = field(default_factory=list)
+    #: Failures of entry points named in the disabled set (so a broken one can be switched off):
+    #: not broken, and every plugin such an entry point registers is disabled.
+    disabled_entry_points: list[BrokenPlugin] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self._manager = pluggy.PluginManager(hookspecs.PROJECT)
         self._manager.add_hookspecs(hookspecs)
         self._sources: dict[str, Source] = {}
+        self._disabling = False  # while loading an entry point named in the disabled set
 
     # -- loading ---------------------------------------------------------------
     @classmethod
@@ -110,9 +118,18 @@ class Registry:
             distribution=dist.metadata["Name"] if dist else "unknown",
             version=dist.version if dist else "unknown",
         )
-        if {entry_point.name, f"{source.distribution}:{entry_point.name}"} & self.disabled_names:
-            self.disabled_entry_points.append(source)
-            return
+        disabled = bool({entry_point.name, f"{source.distribution}:{entry_point.name}"} & self.disabled_names)
+        broken_before = len(self.broken)
+        self._disabling = disabled
+        try:
+            self._load(entry_point, source)
+        finally:
+            self._disabling = False
+        if disabled:  # a disabled entry point's failures are recorded, but it is not broken
+            self.disabled_entry_points += self.broken[broken_before:]
+            del self.broken[broken_before:]
+
+    def _load(self, entry_point: metadata.EntryPoint, source: Source) -> None:
         try:
             module = entry_point.load()
         except Exception as error:  # noqa: BLE001 - isolation: one broken plugin must not stop the rest
@@ -156,7 +173,7 @@ class Registry:
             return
         info = PluginInfo(plugin_class.kind, plugin_class.name, plugin_class(), source.distribution,
                           source.version, module_name)
-        if {info.name, info.qualified_name} & self.disabled_names:
+        if self._disabling or {info.name, info.qualified_name} & self.disabled_names:
             self.disabled.append(info)
             return
         self.plugins.setdefault((info.kind, info.name), []).append(info)
@@ -172,6 +189,9 @@ class Registry:
             candidates = [c for c in candidates if c.distribution == dist]
         if len(candidates) == 1:
             return candidates[0]
+        owner = self.bare_owner(kind, bare) if not dist else None
+        if owner is not None:
+            return owner
         if len(candidates) > 1:
             both = " and ".join(f"{c.qualified_name} ({c.module})" for c in candidates)
             raise PluginError(f"{kind} {bare!r} is registered by more than one distribution: {both}; "
@@ -228,8 +248,32 @@ class Registry:
         return [i for i in self.all() if i.name == bare and (not dist or i.distribution == dist)]
 
     def conflicts(self) -> dict[tuple[str, str], list[PluginInfo]]:
-        """``(kind, name)`` pairs registered by more than one distribution."""
+        """``(kind, name)`` pairs registered by more than one distribution (shadowed ones included)."""
         return {key: infos for key, infos in self.plugins.items() if len(infos) > 1}
+
+    def bare_owner(self, kind: str, name: str) -> PluginInfo | None:
+        """The plugin a bare ``name`` means when several distributions register it: the
+        project's own, if it is one of them (None when nobody owns it: a real conflict)."""
+        candidates = self.plugins.get((kind, name), [])
+        own = [c for c in candidates if c.distribution == PROJECT_DISTRIBUTION]
+        return own[0] if len(candidates) > 1 and len(own) == 1 else None
+
+    def unresolved_conflicts(self) -> dict[tuple[str, str], list[PluginInfo]]:
+        """Conflicts that no built-in resolves: every recipe must qualify these names."""
+        return {key: infos for key, infos in self.conflicts().items() if self.bare_owner(*key) is None}
+
+    def conflict_note(self, info: PluginInfo) -> str:
+        """How recipes must name ``info`` when its ``(kind, name)`` is taken twice (empty otherwise)."""
+        others = [c.qualified_name for c in self.plugins.get((info.kind, info.name), []) if c is not info]
+        if not others:
+            return ""
+        owner = self.bare_owner(info.kind, info.name)
+        if owner is info:
+            return f"also registered by {', '.join(others)}; the bare name {info.name!r} means this built-in"
+        if owner is not None:
+            return (f"shadowed by the built-in {owner.qualified_name}: recipes must name this plugin "
+                    f"{info.qualified_name!r}")
+        return f"conflicts with {', '.join(others)}: recipes must name it {info.qualified_name!r}"
 
     def disable_targets(self) -> set[str]:
         """Every name the disabled set may use: plugin and entry-point names, bare and ``dist:name``."""

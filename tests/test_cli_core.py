@@ -32,11 +32,11 @@ def test_help_lists_every_command(capsys):
 def test_plugins_list_json_names_the_builtins(capsys):
     code, out, _ = run(capsys, "plugins", "list", "--json")
     assert code == 0
-    names = {(p["kind"], p["name"]) for p in json.loads(out)}
+    names = {(p["kind"], p["name"]) for p in json.loads(out)["plugins"]}
     assert {("fusion_block", "irb"), ("fusion_block", "brb_bb"), ("head", "pyramid_fusion"),
             ("head", "lidar_semantic"), ("lidar_backbone", "small_rv"), ("camera_backbone", "small_camera")} <= names
     code, out, _ = run(capsys, "plugins", "list", "--kind", "head", "--json")
-    assert {p["kind"] for p in json.loads(out)} == {"head"}
+    assert {p["kind"] for p in json.loads(out)["plugins"]} == {"head"}
 
 
 def test_plugins_show_prints_the_schema(capsys):

@@ -111,13 +111,12 @@ def conflicting_site(tmp_path_factory: pytest.TempPathFactory) -> InstalledPacka
 
 def test_a_broken_entry_point_is_disabled_by_its_name(capsys, no_disabled, conflicting_site) -> None:
     with activated(conflicting_site):
-        assert main(["plugins", "doctor"]) == 1  # an import error, an API-99 plugin and an irb conflict
+        assert main(["plugins", "doctor"]) == 1  # an import error and an API-99 plugin
         capsys.readouterr()
-        off = ["--disable-plugin", "broken", "--disable-plugin", "future_lidar",
-               "--disable-plugin", "pyfu-conflicting-plugins:irb"]
+        off = ["--disable-plugin", "broken", "--disable-plugin", "future_lidar"]  # irb is shadowed: a warning
         assert main([*off, "plugins", "doctor"]) == 0
         out = capsys.readouterr().out
         assert "DISABLED  entry point broken = pyfu_conflicting_plugins.broken" in out
         registry = Registry.discover({"broken"})
         assert not [b for b in registry.broken if b.entry_point.startswith("broken ")]
-        assert "pyfu_conflicting_plugins.broken" not in __import__("sys").modules  # not even imported
+        assert [b.entry_point.split(" ")[0] for b in registry.disabled_entry_points] == ["broken"]

@@ -77,7 +77,7 @@ def test_used_from_the_guide_recipe(example_plugins: InstalledPackage) -> None:
 def test_pyfu_plugins_list_shows_it(example_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
     done = pyfu_cli("plugins", "list", "--json", packages=(example_plugins_site,))
     assert done.returncode == 0, done.stderr
-    rows = {r["qualified_name"]: r for r in json.loads(done.stdout)}
+    rows = {r["qualified_name"]: r for r in json.loads(done.stdout)["plugins"]}
     assert rows["pyfu-example-plugins:tiny_lidar"]["version"] == "0.1.0"
     assert rows["pyfu-example-plugins:tiny_lidar"]["kind"] == "lidar_backbone"
     assert "pyfu-registry:small_rv" in rows
@@ -110,9 +110,10 @@ def test_conflict_is_reported_and_resolved_by_qualified_name(conflicting_plugins
     registry = Registry.discover()
     assert sorted(i.qualified_name for i in registry.conflicts()[("fusion_block", "irb")]) == [
         "pyfu-conflicting-plugins:irb", "pyfu-registry:irb"]
-    with pytest.raises(PluginError) as error:
-        registry.get("fusion_block", "irb")
-    assert "pyfu-registry:irb" in str(error.value) and "pyfu-conflicting-plugins:irb" in str(error.value)
+    # the project's own plugin keeps its bare name (shipped recipes stay valid); the other needs its qualified name
+    assert registry.get("fusion_block", "irb").qualified_name == "pyfu-registry:irb"
+    shadowed = registry.get("fusion_block", "pyfu-conflicting-plugins:irb")
+    assert "shadowed by the built-in pyfu-registry:irb" in registry.conflict_note(shadowed)
     assert registry.get("fusion_block", "pyfu-registry:irb").module == "pyfu_plugins.fusion.irb"
     assert registry.get("fusion_block", "pyfu-conflicting-plugins:irb").module == "pyfu_conflicting_plugins.irb"
 

@@ -28,8 +28,6 @@ from typing import Literal
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torchvision.models import efficientnet as tv_efficientnet
-from torchvision.models import resnet as tv_resnet
 
 from pyfu_registry.errors import SpecError
 from pyfu_registry.layers import make_norm
@@ -71,6 +69,8 @@ def cumulative_strides(factors: Sequence[int], horizontal_only: int = 0) -> list
 def efficientnet_setting(width_mult: float, depth_mult: float) -> tuple[list, int]:
     """torchvision's MBConv settings of the EfficientNet-B family for these multipliers,
     and the final 1x1 convolution's channels (pure: configuration objects only)."""
+    from torchvision.models import efficientnet as tv_efficientnet  # here: `pyfu` starts without torchvision
+
     setting, last_channel = tv_efficientnet._efficientnet_conf(
         "efficientnet_b0", width_mult=width_mult, depth_mult=depth_mult
     )
@@ -190,6 +190,8 @@ def efficientnet_encoder(
     """EfficientNet-B-family encoder (torchvision ``EfficientNet`` with these multipliers),
     truncated after the last tapped stage; the first ``horizontal_only`` downsampling layers
     get stride (1, 2). B1 is (1.0, 1.1), B5 (1.6, 2.2) with BN eps 1e-3, momentum 0.01."""
+    from torchvision.models import efficientnet as tv_efficientnet
+
     setting, last = efficientnet_setting(width_mult, depth_mult)
     net = tv_efficientnet.EfficientNet(
         setting, dropout=0.0, stochastic_depth_prob=stochastic_depth, last_channel=last,
@@ -228,6 +230,8 @@ def resnet_encoder(
 ) -> TorchvisionEncoder:
     """torchvision ResNet-``depth`` encoder; ``dilated`` as ``replace_stride_with_dilation``
     (done by hand for basic-block ResNets, which torchvision refuses to dilate)."""
+    from torchvision.models import resnet as tv_resnet
+
     builder = getattr(tv_resnet, f"resnet{depth}")
     if resnet_expansion(depth) == 4:
         net = builder(weights=None, replace_stride_with_dilation=list(dilated))

@@ -6,16 +6,19 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..recipe import Recipe, load_recipe
+if TYPE_CHECKING:
+    from ..recipe import Recipe
 
 
 def add_recipe_arguments(parser: argparse.ArgumentParser) -> None:
     """The recipe path and repeatable ``--set key.path=value`` overrides."""
     parser.add_argument("recipe", help="recipe YAML file")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a recipe value, e.g. --set model.fusion.channels=64 (repeatable)")
+                        help="override a recipe value, parsed as YAML (repeatable): --set model.fusion.channels=64, "
+                        "list items by index: --set 'train.stages[0].iterations=100', a whole list: "
+                        "--set 'model.fusion.levels=[{grid_stride: [2, 4]}]'")
 
 
 def add_guard_argument(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +39,8 @@ def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
 
 def recipe_from_args(args: argparse.Namespace) -> Recipe:
     """Load the recipe named on the command line with its overrides (and ``--guard``, where offered)."""
+    from ..recipe import load_recipe  # here: commands without a recipe start without the loader
+
     guard = getattr(args, "guard", None)
     return load_recipe(args.recipe, [*args.overrides, *([f"model.guard={guard}"] if guard else [])])
 

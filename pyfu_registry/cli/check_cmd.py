@@ -9,7 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 
-from ..conformance import run_checks
 from ..errors import PluginError
 from ..interfaces import KINDS
 from ..registry import get_registry
@@ -35,6 +34,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..conformance import run_checks  # here, not at start-up of every command
+
     info = get_registry().lookup(args.name, args.kind)
     params = None
     if args.params is not None:
@@ -45,11 +46,14 @@ def run(args: argparse.Namespace) -> int:
         if not isinstance(params, dict):
             raise PluginError(f"{info.qualified_name}: --params must be a JSON object, got {args.params!r}")
     report = run_checks(info, params)
+    note = get_registry().conflict_note(info)
     if args.json:
-        print_json(report.to_dict())
+        print_json({**report.to_dict(), "name_note": note})
     else:
         print(f"{info.kind} {info.qualified_name} {info.version} ({info.module})")
         print(f"params: {json.dumps(report.params)}")
+        if note:
+            print(f"name: {note}")
         for result in report.results:
             print(result.line())
         print(report.summary())

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from ..graph import validate_recipe
-from ..graph.summary import graph_summary
 from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
 
 
@@ -19,6 +17,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _graph(args: argparse.Namespace) -> int:
+    from ..graph import validate_recipe  # here, not at start-up of every command
+    from ..graph.summary import graph_summary
+
     summary = graph_summary(validate_recipe(recipe_from_args(args)))
     if args.json:
         print_json(summary)

@@ -22,28 +22,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     show.add_argument("--kind", choices=KINDS, help="disambiguate a name used by several kinds")
     show.add_argument("--json", action="store_true", help="machine-readable output (with the JSON Schema)")
     show.set_defaults(func=_show)
-    doctor = commands.add_parser("doctor", help="report broken, conflicting and disabled plugins (exit 1 if any is broken or conflicting)")
+    doctor = commands.add_parser("doctor", help="report broken, conflicting, shadowed and disabled plugins (exit 1 if "
+                                 "any is broken or conflicting; a name shadowed by a built-in is a warning)")
     doctor.add_argument("--json", action="store_true", help="machine-readable output")
     doctor.set_defaults(func=_doctor)
 
 
-def _describe(info: PluginInfo) -> dict:
+def _describe(info: PluginInfo, note: str = "") -> dict:
     return {"kind": info.kind, "name": info.name, "qualified_name": info.qualified_name,
             "distribution": info.distribution, "version": info.version, "module": info.module,
-            "api_version": info.plugin.api_version, "summary": info.summary}
+            "api_version": info.plugin.api_version, "summary": info.summary, "name_note": note}
 
 
 def _list(args: argparse.Namespace) -> int:
     registry = get_registry()
     infos = registry.all(args.kind)
+    counts = {"broken": len(registry.broken), "conflicting": len(registry.conflicts()),
+              "disabled": len(registry.disabled) + len(registry.disabled_entry_points)}
     if args.json:
-        print_json([_describe(i) for i in infos])
+        print_json({"plugins": [_describe(i, registry.conflict_note(i)) for i in infos], **counts})
         return 0
-    rows = [(i.kind, i.name, f"{i.distribution} {i.version}", i.summary) for i in infos]
+    # a plugin whose bare name means another one is marked: recipes must use its qualified name
+    rows = [(i.kind, i.name + (" (shadowed)" if registry.conflict_note(i).startswith("shadowed") else
+                               " (conflict)" if registry.conflict_note(i).startswith("conflicts") else ""),
+             f"{i.distribution} {i.version}", i.summary) for i in infos]
     print(format_table(("kind", "name", "distribution", "summary"), rows))
-    if registry.broken or registry.conflicts() or registry.disabled:
-        print(f"\n{len(registry.broken)} broken, {len(registry.conflicts())} conflicting, "
-              f"{len(registry.disabled)} disabled: see `pyfu plugins doctor`")
+    if any(counts.values()):
+        print(f"\n{counts['broken']} broken, {counts['conflicting']} conflicting, {counts['disabled']} disabled: "
+              f"see `pyfu plugins doctor`")
     return 0
 
 
@@ -79,7 +85,8 @@ def _doctor(args: argparse.Namespace) -> int:
         "plugins": len(registry.all()),
         "broken": [{"entry_point": b.entry_point, "distribution": b.distribution, "version": b.version,
                     "error": b.error} for b in registry.broken],
-        "conflicts": [{"kind": k, "name": n, "candidates": [i.qualified_name for i in infos]}
+        "conflicts": [{"kind": k, "name": n, "candidates": [i.qualified_name for i in infos],
+                       "bare_name_means": getattr(registry.bare_owner(k, n), "qualified_name", None)}
                       for (k, n), infos in conflicts.items()],
         "disabled": [i.qualified_name for i in registry.disabled],
         "disabled_entry_points": [f"{e.distribution}:{e.entry_point}" for e in registry.disabled_entry_points],
@@ -91,13 +98,18 @@ def _doctor(args: argparse.Namespace) -> int:
         for b in registry.broken:
             print(f"BROKEN    {b}")
         for (kind, name), infos in conflicts.items():
-            print(f"CONFLICT  {kind} {name!r} registered by {' and '.join(i.qualified_name for i in infos)}; "
-                  f"recipes must use a qualified name")
+            owner = registry.bare_owner(kind, name)
+            if owner is None:
+                print(f"CONFLICT  {kind} {name!r} registered by {' and '.join(i.qualified_name for i in infos)}; "
+                      f"recipes must use a qualified name")
+            else:
+                shadowed = [i.qualified_name for i in infos if i is not owner]
+                print(f"SHADOWED  {kind} {name!r} of {', '.join(shadowed)}: the bare name means the built-in "
+                      f"{owner.qualified_name}; recipes must name the other one qualified (warning)")
         for info in registry.disabled:
             print(f"DISABLED  {info.kind} {info.qualified_name} (by {DISABLE_ENV} or --disable-plugin)")
-        for source in registry.disabled_entry_points:
-            print(f"DISABLED  entry point {source.entry_point} of {source.distribution} {source.version} "
-                  f"(not imported; by {DISABLE_ENV} or --disable-plugin)")
+        for failed in registry.disabled_entry_points:
+            print(f"DISABLED  entry point {failed} (by {DISABLE_ENV} or --disable-plugin: not counted as broken)")
         if not (registry.broken or conflicts or registry.disabled or registry.disabled_entry_points):
             print("no problems found")
-    return 1 if registry.broken or conflicts else 0
+    return 1 if registry.broken or registry.unresolved_conflicts() else 0

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
-from ..graph import validate_recipe
-from ..recipe import dump_recipe
-from ..recipe.json_schema import recipe_json_schema
 from ._common import add_recipe_arguments, print_json, recipe_from_args
+
+# The graph, the loader and the schema are imported by the commands that use them, so that
+# `pyfu` starts without them (start-up time of every command).
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -18,14 +19,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_recipe_arguments(validate)
     validate.add_argument("--json", action="store_true", help="machine-readable output")
     validate.set_defaults(func=_validate)
-    show = commands.add_parser("show", help="print the fully resolved recipe (extends and overrides applied)")
+    show = commands.add_parser("show", help="print the fully resolved recipe (extends and overrides applied)",
+                               description="Print the recipe with its extends bases merged (mappings merge key by "
+                               "key; lists and other values replace the base's) and the --set overrides applied.")
     add_recipe_arguments(show)
+    show.add_argument("--allow-invalid", action="store_true",
+                      help="print the merged recipe even when it is invalid, then its problems (exit 2)")
     show.set_defaults(func=_show)
     schema = commands.add_parser("schema", help="JSON Schema of recipes, from the registered plugins")
     schema.set_defaults(func=_schema)
 
 
 def _validate(args: argparse.Namespace) -> int:
+    from ..graph import validate_recipe
+
     recipe = recipe_from_args(args)
     plan = validate_recipe(recipe)
     if args.json:
@@ -36,12 +43,28 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    recipe = recipe_from_args(args)
-    validate_recipe(recipe)
+    import yaml
+
+    from ..errors import RecipeError
+    from ..graph import validate_recipe
+    from ..recipe import dump_recipe, load_recipe_data
+
+    merged = load_recipe_data(args.recipe, args.overrides) if args.allow_invalid else None
+    try:
+        recipe = recipe_from_args(args)
+        validate_recipe(recipe)
+    except RecipeError as error:
+        if merged is None:
+            raise
+        print(yaml.safe_dump(merged, sort_keys=False), end="")  # what the merge produced, before any default
+        print(f"pyfu: error: {error}", file=sys.stderr)
+        return 2
     print(dump_recipe(recipe), end="")
     return 0
 
 
 def _schema(args: argparse.Namespace) -> int:
+    from ..recipe.json_schema import recipe_json_schema
+
     print_json(recipe_json_schema())
     return 0

@@ -73,6 +73,8 @@ class ConformanceSuite(pytest.Collector):
         ]
         nodes += [BrokenPluginItem.from_parent(self, name=f"{b.distribution}:{b.entry_point.split(' ')[0]}",
                                                broken=b) for b in self.chosen.broken]
+        nodes += [NameConflictItem.from_parent(self, name=f"{info.qualified_name}[unique_name]", info=info, note=note)
+                  for info, note in self.chosen.name_conflicts]
         return nodes
 
 
@@ -143,6 +145,25 @@ class BrokenPluginItem(pytest.Item):
 
     def reportinfo(self) -> tuple[Path | str, int | None, str]:
         return self.path, None, f"{self.broken.distribution} {self.broken.entry_point} [loads]"
+
+
+class NameConflictItem(pytest.Item):
+    """A selected plugin whose (kind, name) another distribution registers: a failure that says
+    how recipes must name it (the project's own plugins keep their bare names)."""
+
+    def __init__(self, *, info: PluginInfo, note: str, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.info, self.note = info, note
+        self.add_marker(MARKER)
+
+    def runtest(self) -> None:
+        raise ConformanceFailure(f"{self.info.kind} {self.info.qualified_name}: {self.note}")
+
+    def repr_failure(self, excinfo: pytest.ExceptionInfo[BaseException], style: Any = None) -> str:
+        return f"plugin name is not unique: {excinfo.value}"
+
+    def reportinfo(self) -> tuple[Path | str, int | None, str]:
+        return _source(type(self.info.plugin)), None, f"{self.info.qualified_name} [unique_name]"
 
 
 def _source(obj: type) -> Path | str:

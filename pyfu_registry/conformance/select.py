@@ -7,7 +7,7 @@ import re
 from dataclasses import dataclass
 
 from ..errors import PluginError
-from ..registry import BrokenPlugin, PluginInfo, Registry
+from ..registry import PROJECT_DISTRIBUTION, BrokenPlugin, PluginInfo, Registry
 
 ALL = "all"
 
@@ -23,6 +23,8 @@ class Selection:
 
     plugins: tuple[PluginInfo, ...]
     broken: tuple[BrokenPlugin, ...]
+    #: Selected plugins whose (kind, name) another distribution registers too, with how to name them.
+    name_conflicts: tuple[tuple[PluginInfo, str], ...] = ()
 
 
 def select_plugins(registry: Registry, selection: str) -> Selection:
@@ -53,4 +55,7 @@ def select_plugins(registry: Registry, selection: str) -> Selection:
                 raise PluginError(f"{registry.unknown_message(token)}; nor is {token!r} an installed distribution with "
                                   f"pyfu plugins ({', '.join(distributions) or 'none'})")
         plugins.update(((i.kind, i.distribution, i.name), i) for i in matched)
-    return Selection(tuple(plugins.values()), tuple(broken.values()))
+    # the project's own plugins keep their names by policy: a conflict is the other plugin's to fix
+    conflicts = tuple((i, note) for i in plugins.values()
+                      if i.distribution != PROJECT_DISTRIBUTION and (note := registry.conflict_note(i)))
+    return Selection(tuple(plugins.values()), tuple(broken.values()), conflicts)

@@ -118,9 +118,16 @@ class _Validator:
             for p in problems_from_validation(error, prefix=(*path.split("."), "params")):
                 message = p.message.replace("unknown key (not part of the recipe schema)", "unknown option")
                 self.problem(p.path, f"{message} of plugin {info.qualified_name}",
-                             f"see `pyfu plugins show {info.name}` for its options")
+                             f"see `pyfu plugins show {self.registry_name(info)}` for its options")
             return None
         return ResolvedPlugin(path, info, params)
+
+    def registry_name(self, info: PluginInfo) -> str:
+        """The shortest name that means ``info``: bare, unless another plugin owns the bare name."""
+        try:
+            return info.name if self.registry.get(info.kind, info.name) is info else info.qualified_name
+        except PluginError:  # the bare name is taken twice
+            return info.qualified_name
 
     def spec(self, resolved: ResolvedPlugin, input_spec: object) -> object | None:
         """The plugin's declared output spec, or None (with problems) when it refuses or breaks its kind's promise."""

@@ -159,7 +159,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
             node = node[part]
             continue
         if not isinstance(node, dict):
-            raise RecipeError(Problem(format_path(parts[:depth]), "is not a mapping; cannot override inside it"))
+            raise RecipeError(_not_a_mapping(node, parts, depth))
         if node.get(part) is None:
             node[part] = [] if isinstance(nxt, int) else {}
         node = node[part]
@@ -171,7 +171,17 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
     elif isinstance(node, dict):
         node[last] = value
     else:
-        raise RecipeError(Problem(format_path(parts[:-1]), "is not a mapping; cannot override inside it"))
+        raise RecipeError(_not_a_mapping(node, parts, len(parts) - 1))
+
+
+def _not_a_mapping(node: Any, parts: list[str | int], depth: int) -> Problem:
+    """The problem of a ``--set`` path that steps by key into a list or a plain value."""
+    where, part = format_path(parts[:depth]), parts[depth]
+    if isinstance(node, list) and isinstance(part, str) and part.isdigit():
+        fixed = format_path([*parts[:depth], int(part), *parts[depth + 1:]])
+        return Problem(where, f"is a list: index it with brackets, --set '{fixed}=...'")
+    return Problem(where, f"is {'a list' if isinstance(node, list) else 'not a mapping'}; cannot override "
+                          f"{part!r} inside it")
 
 
 def problems_from_validation(error: ValidationError, prefix: tuple[str | int, ...] = ()) -> list[Problem]:
