@@ -21,7 +21,7 @@ sizes by the ceil rule of :mod:`pyfu_registry.specs`):
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar, get_args
 
 import torch
 from pydantic import BaseModel, ConfigDict
@@ -55,7 +55,9 @@ class BackboneFeatures(NamedTuple):
 class Plugin(ABC, Generic[P]):
     """Common metadata of all plugin kinds.
 
-    Subclasses set ``name``, ``summary`` and ``Params``; ``kind`` comes from the kind base.
+    Subclasses set ``name`` and ``summary``, and name their parameter model once, as the
+    generic argument (``class Mine(LidarBackbone[MyParams])``) or as ``Params = MyParams``;
+    ``kind`` comes from the kind base.
     Instances are stateless: the registry creates one per class.
     """
 
@@ -66,6 +68,18 @@ class Plugin(ABC, Generic[P]):
     api_version: ClassVar[int] = PLUGIN_API_VERSION
     #: Small parameters for the conformance suite (narrow widths for big backbones).
     conformance_params: ClassVar[dict[str, Any]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        """``Params`` stated once: taken from the generic argument (``LidarBackbone[MyParams]``)
+        when the class does not set it itself; ``Params = MyParams`` keeps working."""
+        super().__init_subclass__(**kwargs)
+        if "Params" in cls.__dict__:
+            return
+        for base in getattr(cls, "__orig_bases__", ()):
+            args = [a for a in get_args(base) if isinstance(a, type) and issubclass(a, PluginParams)]
+            if args:
+                cls.Params = args[0]
+                return
 
     def parse_params(self, raw: dict | PluginParams | None) -> P:
         """Validate raw recipe parameters into this plugin's ``Params`` (raises pydantic errors)."""

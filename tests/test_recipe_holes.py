@@ -120,3 +120,21 @@ def test_a_broken_entry_point_is_disabled_by_its_name(capsys, no_disabled, confl
         registry = Registry.discover({"broken"})
         assert not [b for b in registry.broken if b.entry_point.startswith("broken ")]
         assert [b.entry_point.split(" ")[0] for b in registry.disabled_entry_points] == ["broken"]
+
+
+def test_set_with_a_dotted_index_suggests_brackets(capsys) -> None:
+    err = validate(capsys, "recipe", "validate", DEMO, "--set", "train.stages.0.iterations=5")
+    assert "train.stages: is a list" in err and "--set 'train.stages[0].iterations=...'" in err
+
+
+def test_recipe_show_allow_invalid_prints_the_merge_then_the_problems(capsys, tmp_path: Path) -> None:
+    child = tmp_path / "one_level.yaml"
+    child.write_text(yaml.safe_dump({"extends": DEMO, "model": {"fusion": {"levels": [{"grid_stride": [0, 4]}]}}}))
+    assert main(["recipe", "show", str(child)]) == 2
+    assert capsys.readouterr().out == ""
+    assert main(["recipe", "show", str(child), "--allow-invalid"]) == 2
+    out, err = capsys.readouterr()
+    merged = yaml.safe_load(out)
+    assert merged["model"]["fusion"]["levels"] == [{"grid_stride": [0, 4]}]  # lists replace, never merge
+    assert merged["model"]["lidar_backbone"]["name"]  # the base's values are there
+    assert "model.fusion.levels[0].grid_stride[0]" in err and "Traceback" not in err
