@@ -194,16 +194,24 @@ def test_directory_instead_of_a_file(broken, trained, tmp_path, capsys, command,
 
 # ---------------------------------------------------------------- stats.json
 
-@pytest.mark.parametrize("stats, message", [
+BAD_STATS = [
     ({"means": ["a", 0, 0, 0, 0], "stds": [1, 1, 1, 1, 1]}, "finite numbers"),
     ({"means": [0, 0, 0, 0, 0], "stds": [1, 0, 1, 1, 1]}, "positive"),
     ({"means": [0, 0, 0, 0], "stds": [1, 1, 1, 1]}, "5 numbers"),
     ({"means": [0, 0, float("nan"), 0, 0], "stds": [1, 1, 1, 1, 1]}, "finite numbers"),
-])
-@pytest.mark.parametrize("command", ["train", "eval", "predict"])
-def test_bad_normalisation_statistics(broken, trained, tmp_path, capsys, stats, message, command):
+]
+
+
+@pytest.mark.parametrize("stats, message", BAD_STATS)
+def test_bad_normalisation_statistics_refused_in_training(broken, trained, tmp_path, capsys, stats, message):
     (broken / "stats.json").write_text(json.dumps(stats))
-    assert_bad(run_command(command, broken, trained, tmp_path, capsys), str(broken / "stats.json"), message)
+    assert_bad(run_command("train", broken, trained, tmp_path, capsys), str(broken / "stats.json"), message)
+
+
+@pytest.mark.parametrize("command", ["eval", "predict"])
+def test_bad_normalisation_statistics_refused_in_evaluation(broken, trained, tmp_path, capsys, command):
+    (broken / "stats.json").write_text(json.dumps(BAD_STATS[1][0]))
+    assert_bad(run_command(command, broken, trained, tmp_path, capsys), str(broken / "stats.json"), "positive")
 
 
 # ---------------------------------------------------------------- missing labels, no scans

@@ -124,7 +124,8 @@ def test_fusion_dataset_over_pandaset(tmp_path):
     assert batch["mapping"].shape == (2, 3, 16, 60)
     assert batch["mapping"][:, 2].sum() > 0
     assert batch["num_points"].tolist() == [300, 300]
-    labels = batch["point_labels"][0].numpy()
+    # Training batches carry no per-point arrays (issue 10); an unaugmented sample of the split does.
+    labels = build_dataset(_config(tmp_path), "train", "fusion")[0]["point_labels"].numpy()
     _, classes = sensor_points(0)
     expected = {7: 7, 8: 7, 13: 1, 30: 6, 36: 14, 41: 10, 5: 11, 1: 0}
     assert labels.tolist() == [expected[c] for c in classes]

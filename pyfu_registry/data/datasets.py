@@ -16,8 +16,9 @@ worker seeding make it reproducible and different per worker.
 
 from __future__ import annotations
 
+import math
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,7 @@ from .semantic_kitti import (
 )
 from .synthetic.writer import read_stats
 from .transforms import (
-    augment_camera, augment_options, fit_camera, flip_camera, flip_projection, normalise_camera, random_range_crop,
+    augment_camera, augment_options, fit_camera, flip_pixels, flip_projection, normalise_camera, random_range_crop,
 )
 
 PURPOSES = ("fusion", "lidar", "camera")
@@ -69,16 +70,37 @@ def normalisation(config: DataConfig) -> tuple[tuple[float, ...], tuple[float, .
     return SEMANTIC_KITTI_MEANS, SEMANTIC_KITTI_STDS
 
 
+#: ``camera_view(indices)`` -> ``(pixels_uv, in_view)`` of the points at ``indices`` (all when None):
+#: continuous pixel positions (NaN out of view) in the camera image at its original size.
+CameraView = Callable[[np.ndarray | None], tuple[np.ndarray, np.ndarray]]
+
+
 @dataclass(frozen=True)
 class _Frame:
-    """One loaded frame, before projection: points in the sensor frame and what the camera sees."""
+    """One loaded frame, before projection: points in the sensor frame and what the camera sees.
+
+    The camera projection is a function, so a sample projects only the points it needs: every
+    point when per-point arrays are wanted, else only the range pixels' winners in the overlap.
+    """
 
     points: np.ndarray
     labels: np.ndarray                # training ids per point
     image: np.ndarray | None          # RGB uint8, original size
-    pixels_uv: np.ndarray | None      # per point, continuous pixel position (NaN out of view)
-    in_view: np.ndarray | None
+    camera_view: CameraView | None    # None: no camera geometry
     meta: dict[str, Any]
+
+
+def _kitti_camera_view(points: np.ndarray, calib: Any, image_hw: tuple[int, int]) -> CameraView:
+    def view(indices: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        chosen = points[:, :3] if indices is None else points[indices, :3]
+        return project_to_image(chosen, calib.P2, calib.Tr, image_hw)
+    return view
+
+
+def _precomputed_camera_view(uv: np.ndarray, in_view: np.ndarray) -> CameraView:
+    def view(indices: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        return (uv, in_view) if indices is None else (uv[indices], in_view[indices])
+    return view
 
 
 class _KittiLayoutSource:
@@ -135,7 +157,10 @@ class _KittiLayoutSource:
             self._calib[frame.sequence] = load_kitti_calib(frame.calib)
         return self._calib[frame.sequence]
 
-    def load(self, index: int) -> _Frame:
+    def load(self, index: int, *, image: bool, geometry: bool) -> _Frame:
+        """Frame ``index``; ``image`` decodes the camera image, ``geometry`` (or ``image``) gives
+        the camera projection when calibration and image are there (lidar samples read the image
+        size from the PNG header, without decoding it)."""
         frame = self.frames[index]
         points = read_scan(frame.scan)
         if frame.label.exists():
@@ -143,19 +168,15 @@ class _KittiLayoutSource:
             labels = self.labels.map_labels(semantic, source=frame.label, strict=True)
         else:
             labels = np.zeros(len(points), dtype=np.int64)
-        image = uv = in_view = None
-        if self.camera:
-            image = read_rgb(frame.image)
-            calib = self.calib(frame)
-            uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
-        elif frame.calib.is_file() and frame.image.is_file():
-            # Lidar-only samples still say which points the camera sees (overlap evaluation);
-            # the image size comes from the PNG header, without decoding the image.
-            calib = self.calib(frame)
-            uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, _png_size(frame.image))
+        rgb = view = None
+        if image:
+            rgb = read_rgb(frame.image)
+            view = _kitti_camera_view(points, self.calib(frame), rgb.shape[:2])
+        elif geometry and frame.calib.is_file() and frame.image.is_file():
+            view = _kitti_camera_view(points, self.calib(frame), _png_size(frame.image))
         meta = {"sequence": frame.sequence, "frame": frame.frame, "scan": str(frame.scan),
                 "label": str(frame.label), "image": str(frame.image)}
-        return _Frame(points, labels, image, uv, in_view, meta)
+        return _Frame(points, labels, rgb, view, meta)
 
 
 def _png_size(path: Path) -> tuple[int, int]:
@@ -194,18 +215,18 @@ class _PandaSetSource:
         """PandaSet sweeps are never read empty from their sizes (gzip); an empty one loads as 0 points."""
         return False
 
-    def load(self, index: int) -> _Frame:
+    def load(self, index: int, *, image: bool, geometry: bool) -> _Frame:
+        """Frame ``index`` (see :meth:`_KittiLayoutSource.load`); lidar samples with ``geometry``
+        load the camera too when it is there: point_in_fov needs its geometry."""
         seq, i = self.frames[index]
         files = pandaset.frame_files(self.root / seq, i, self.camera_name)
-        # Lidar-only samples load the camera too when it is there: point_in_fov needs its geometry.
-        camera = self.camera or (files["image"].is_file() and files["camera_poses"].is_file())
+        camera = image or (geometry and files["image"].is_file() and files["camera_poses"].is_file())
         data = pandaset.load_frame(self.root / seq, i, camera=self.camera_name if camera else None)
-        if not self.camera:
-            data = replace(data, image=None)
         labels = self.labels.map_labels(data.raw_labels, source=data.paths["semseg"], strict=True)
         meta = {"sequence": seq, "frame": f"{i:02d}", "scan": data.paths["lidar"],
                 "label": data.paths["semseg"], "image": data.paths["image"]}
-        return _Frame(data.points, labels, data.image, data.pixels_uv, data.in_view, meta)
+        view = None if data.pixels_uv is None else _precomputed_camera_view(data.pixels_uv, data.in_view)
+        return _Frame(data.points, labels, data.image if image else None, view, meta)
 
 
 def _report_empty_folders(empty: list[str], what: str, any_found: bool) -> None:
@@ -261,11 +282,14 @@ def _usable(frame: _Frame) -> _Frame:
     points = frame.points.copy()
     points[bad] = 0.0
     labels = np.where(bad, 0, frame.labels)
-    uv, in_view = frame.pixels_uv, frame.in_view
-    if in_view is not None:
-        in_view = in_view & ~bad
-        uv = np.where(bad[:, None], np.nan, uv)
-    return replace(frame, points=points, labels=labels, pixels_uv=uv, in_view=in_view)
+    view = frame.camera_view
+    if view is not None:
+        def view_of_usable(indices: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+            uv, in_view = view(indices)
+            hidden = bad if indices is None else bad[indices]
+            return np.where(hidden[:, None], np.nan, uv), in_view & ~hidden
+        view = view_of_usable
+    return replace(frame, points=points, labels=labels, camera_view=view)
 
 
 class FusionDataset(Dataset):
@@ -282,10 +306,11 @@ class FusionDataset(Dataset):
     """
 
     def __init__(self, config: DataConfig, sequences: Sequence[str], purpose: str = "fusion",
-                 augment: Mapping | None = None, root: str | Path | None = None, training: bool = False) -> None:
+                 augment: Mapping | None = None, root: str | Path | None = None, training: bool = False,
+                 per_point: bool = True) -> None:
         if purpose not in ("fusion", "lidar"):
             raise ValueError(f"FusionDataset purpose must be 'fusion' or 'lidar', got {purpose!r}")
-        self.config, self.purpose = config, purpose
+        self.config, self.purpose, self.per_point = config, purpose, per_point
         self.augment = augment_options(augment)
         if purpose == "fusion" and self.augment["crop"] is not None:
             raise ValueError("no random crop in the fusion stage: the overlap crop is fixed (data.overlap)")
@@ -317,52 +342,95 @@ class FusionDataset(Dataset):
                                     fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        frame = _usable(self.source.load(index))
+        _single_threaded_in_workers()
+        fusion = self.purpose == "fusion"
+        frame = _usable(self.source.load(index, image=fusion, geometry=self.per_point))
         rng = _rng() if (self.augment["flip"] or self.augment["crop"]) else None
         proj = self.project(frame.points)
-        image, uv, in_view = frame.image, frame.pixels_uv, frame.in_view
         hw = (self.config.camera_image.height, self.config.camera_image.width)
-        if image is not None:
-            image, _ = fit_camera(image, None, hw)
-        if uv is not None:
-            # Points beyond the configured image size fall on cut-off pixels: not in view.
-            inside = np.nan_to_num(uv, nan=-1.0)
-            in_view = in_view & (inside[:, 0] < hw[1]) & (inside[:, 1] < hw[0])
-        if rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"]:
+        image = None if frame.image is None else fit_camera(frame.image, None, hw)[0]
+        flipped = bool(rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"])
+        if flipped:
             proj = flip_projection(proj)
             if image is not None:
-                image, uv, _ = flip_camera(image, uv)
+                image = np.ascontiguousarray(image[:, ::-1])
         # Empty pixels (index -1) read the appended 0: no special case for a scan of 0 points.
         range_labels = np.append(frame.labels, 0)[proj.index_image]
         range_image = normalise_range_image(proj, self.means, self.stds)
-        proj_x, proj_y = proj.proj_x, proj.proj_y
-        point_labels = frame.labels
+        window = None
         if self.purpose == "lidar" and self.augment["crop"] is not None:
             window = random_range_crop(proj.height, proj.width, self.augment["crop"], rng)
             rows = slice(window.top, window.top + window.height)
             cols = slice(window.left, window.left + window.width)
             range_image, range_labels = range_image[:, rows, cols], range_labels[rows, cols]
-            inside = ((proj_x >= window.left) & (proj_x < window.left + window.width)
-                      & (proj_y >= window.top) & (proj_y < window.top + window.height))
-            proj_x = np.clip(proj_x - window.left, 0, window.width - 1)
-            proj_y = np.clip(proj_y - window.top, 0, window.height - 1)
-            point_labels = np.where(inside, point_labels, 0)
         sample: dict[str, Any] = {
             "range_image": torch.from_numpy(np.ascontiguousarray(range_image)),
             "range_labels": torch.from_numpy(np.ascontiguousarray(range_labels, dtype=np.int64)),
-            "proj_x": torch.from_numpy(proj_x.astype(np.int64)),
-            "proj_y": torch.from_numpy(proj_y.astype(np.int64)),
-            "unproj_range": torch.from_numpy(proj.unproj_range.astype(np.float32)),
-            "point_labels": torch.from_numpy(point_labels.astype(np.int64)),
-            "point_in_fov": torch.from_numpy(in_view.astype(bool)) if in_view is not None
-            else torch.zeros(len(frame.points), dtype=torch.bool),
             "meta": frame.meta,
         }
-        if self.purpose == "fusion":
-            mapping = projection_mapping(proj, uv, in_view, self.crop, hw)
+        uv = in_view = None
+        if self.per_point:
+            if frame.camera_view is not None:
+                uv, in_view = _camera_pixels(frame.camera_view, None, hw, flipped)
+            sample.update(_per_point(proj, frame.labels, in_view, window))
+        else:
+            sample["num_points"] = torch.tensor(proj.num_points)  # collate stacks it to the batch's (B,)
+        if fusion:
+            if uv is None:
+                # Only the pixels' winners inside the overlap crop reach the mapping.
+                crop_index = proj.index_image[self.crop.top:self.crop.top + self.crop.height,
+                                              self.crop.left:self.crop.left + self.crop.width]
+                winners = crop_index[crop_index >= 0]
+                uv = np.full((proj.num_points, 2), np.nan)
+                in_view = np.zeros(proj.num_points, dtype=bool)
+                uv[winners], in_view[winners] = _camera_pixels(frame.camera_view, winners, hw, flipped)
             sample["camera_image"] = normalise_camera(image)
-            sample["mapping"] = torch.from_numpy(mapping)
+            sample["mapping"] = torch.from_numpy(projection_mapping(proj, uv, in_view, self.crop, hw))
         return sample
+
+
+def _camera_pixels(view: CameraView, indices: np.ndarray | None, hw: tuple[int, int], flipped: bool
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel positions and in-view flags in the camera image brought to ``hw`` (and mirrored)."""
+    uv, in_view = view(indices)
+    # Points beyond the configured image size fall on cut-off pixels: not in view.
+    inside = np.nan_to_num(uv, nan=-1.0)
+    in_view = in_view & (inside[:, 0] < hw[1]) & (inside[:, 1] < hw[0])
+    if flipped:
+        uv = flip_pixels(uv, hw[1])
+    return uv, in_view
+
+
+def _per_point(proj: SphericalProjection, labels: np.ndarray, in_view: np.ndarray | None,
+               window: Crop | None) -> dict[str, torch.Tensor]:
+    """The per-point arrays of evaluation and prediction samples (``POINT_KEYS``)."""
+    proj_x, proj_y, point_labels = proj.proj_x, proj.proj_y, labels
+    if window is not None:
+        inside = ((proj_x >= window.left) & (proj_x < window.left + window.width)
+                  & (proj_y >= window.top) & (proj_y < window.top + window.height))
+        proj_x = np.clip(proj_x - window.left, 0, window.width - 1)
+        proj_y = np.clip(proj_y - window.top, 0, window.height - 1)
+        point_labels = np.where(inside, point_labels, 0)
+    return {
+        "proj_x": torch.from_numpy(proj_x.astype(np.int64, copy=False)),
+        "proj_y": torch.from_numpy(proj_y.astype(np.int64, copy=False)),
+        "unproj_range": torch.from_numpy(proj.unproj_range.astype(np.float32, copy=False)),
+        "point_labels": torch.from_numpy(point_labels.astype(np.int64, copy=False)),
+        "point_in_fov": torch.from_numpy(in_view) if in_view is not None
+        else torch.zeros(proj.num_points, dtype=torch.bool),
+    }
+
+
+def _single_threaded_in_workers() -> None:
+    """In a DataLoader worker, keep OpenCV to one thread: workers already use the cores, and
+    OpenCV's own pool oversubscribes them (torch sets its threads to 1 there itself)."""
+    global _WORKER_THREADS_SET
+    if not _WORKER_THREADS_SET and torch.utils.data.get_worker_info() is not None:
+        cv2.setNumThreads(1)
+        _WORKER_THREADS_SET = True
+
+
+_WORKER_THREADS_SET = False
 
 
 class CameraDataset(Dataset):
@@ -440,16 +508,28 @@ def collate(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
         counts = [int(s[point_keys[0]].shape[0]) for s in samples]
         longest = max(counts)
         for key in point_keys:
-            first = samples[0][key]
-            out = torch.full((len(samples), longest), POINT_KEYS[key], dtype=first.dtype)
+            out = _batch_tensor((len(samples), longest), samples[0][key].dtype)
+            out.fill_(POINT_KEYS[key])
             for i, sample in enumerate(samples):
                 out[i, :counts[i]] = sample[key]
             batch[key] = out
         batch["num_points"] = torch.tensor(counts, dtype=torch.int64)
     for key in sorted(keys - set(point_keys) - {"meta"}):
-        batch[key] = torch.stack([s[key] for s in samples])
+        first = samples[0][key]
+        out = _batch_tensor((len(samples), *first.shape), first.dtype)
+        batch[key] = torch.stack([s[key] for s in samples], out=out)
     batch["meta"] = [s.get("meta", {}) for s in samples]
     return batch
+
+
+def _batch_tensor(shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+    """An uninitialised batch tensor; in a DataLoader worker it is allocated in shared memory,
+    so sending it to the main process moves no data (torch would otherwise copy it there)."""
+    if torch.utils.data.get_worker_info() is None:
+        return torch.empty(shape, dtype=dtype)
+    numel = math.prod(shape)
+    storage = torch.UntypedStorage._new_shared(numel * torch.empty((), dtype=dtype).element_size())
+    return torch.empty(0, dtype=dtype).set_(storage, 0, shape)
 
 
 def build_dataset(data_config: DataConfig, split: str, purpose: str, augment: Mapping | None = None) -> Dataset:
@@ -462,4 +542,8 @@ def build_dataset(data_config: DataConfig, split: str, purpose: str, augment: Ma
     if purpose == "camera":
         return CameraDataset(data_config, split, augment)
     sequences = data_config.train_sequences if split == "train" else data_config.valid_sequences
-    return FusionDataset(data_config, sequences, purpose, augment, training=split == "train")
+    # Training batches (the train split with a stage's augmentation) are trained on range-view
+    # pixels only: their samples leave out the per-point arrays, which evaluation needs.
+    batches_for_training = split == "train" and augment is not None
+    return FusionDataset(data_config, sequences, purpose, augment, training=split == "train",
+                         per_point=not batches_for_training)

@@ -77,7 +77,10 @@ def read_scan(path: str | Path) -> np.ndarray:
 def non_finite_points(points: np.ndarray, source: str | Path, consequence: str) -> np.ndarray:
     """Rows of ``points`` with a NaN or infinite value (bool ``N``); when there are any, one
     warning names ``source`` and says what happens to them (``consequence``)."""
-    bad = ~np.isfinite(points).all(axis=1)
+    finite = np.isfinite(points)
+    if finite.all():  # the usual case, one flat pass; a per-row reduction over 4 values is slow
+        return np.zeros(len(points), dtype=bool)
+    bad = ~finite.all(axis=1)
     if bad.any():
         warnings.warn(f"{source}: {int(bad.sum())} of {len(bad)} point(s) have a NaN or infinite coordinate or "
                       f"remission; {consequence}", stacklevel=3)

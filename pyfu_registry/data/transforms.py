@@ -55,14 +55,18 @@ def flip_projection(proj: SphericalProjection) -> SphericalProjection:
     )
 
 
+def flip_pixels(pixels_uv: np.ndarray, width: int) -> np.ndarray:
+    """Continuous pixel positions in an image ``width`` wide, mirrored: ``u -> W - u`` (a copy)."""
+    uv = np.array(pixels_uv, dtype=np.float64, copy=True)
+    uv[:, 0] = width - uv[:, 0]
+    return uv
+
+
 def flip_camera(image: np.ndarray, pixels_uv: np.ndarray, labels: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Mirror a camera image (H × W × C) and the points' continuous pixel positions (``u -> W - u``)."""
-    width = image.shape[1]
-    uv = np.array(pixels_uv, dtype=np.float64, copy=True)
-    uv[:, 0] = width - uv[:, 0]
     flipped_labels = None if labels is None else labels[:, ::-1].copy()
-    return image[:, ::-1].copy(), uv, flipped_labels
+    return image[:, ::-1].copy(), flip_pixels(pixels_uv, image.shape[1]), flipped_labels
 
 
 # ---------------------------------------------------------------- fusion (built sample, centred crop)

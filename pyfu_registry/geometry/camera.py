@@ -19,31 +19,45 @@ from .spherical import SphericalProjection
 
 
 def _apply(matrix: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """``(matrix @ [p; 1])`` for every point (N x 3 -> N x rows), for a rows x 4 matrix.
+    """``(matrix @ [p; 1])`` for every point (N x 3 -> N x rows), for a rows x 4 matrix, in float64.
 
-    Written as broadcast multiply-adds rather than a matrix product on purpose: a BLAS product
-    wakes OpenBLAS worker threads whose spinning then slows the next torch ops tenfold on
-    small machines, and an N x 4 by 4 x 3 product gains nothing from BLAS.
+    Written as multiply-adds on contiguous coordinate columns rather than a matrix product on
+    purpose: a BLAS product wakes OpenBLAS worker threads whose spinning then slows the next
+    torch ops tenfold on small machines, and an N x 4 by 4 x 3 product gains nothing from BLAS.
+    Each output is ``((x m0 + y m1) + z m2) + m3`` in that order, whatever the layout.
     """
-    points = np.asarray(points, dtype=np.float64)
+    points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] < 3:
         raise ValueError(f"points must be N x 3, got shape {points.shape}")
     m = np.asarray(matrix, dtype=np.float64)
-    return (points[:, 0:1] * m[:, 0] + points[:, 1:2] * m[:, 1] + points[:, 2:3] * m[:, 2]) + m[:, 3]
+    x, y, z = (points[:, i].astype(np.float64) for i in range(3))
+    out = np.empty((points.shape[0], m.shape[0]), dtype=np.float64)
+    term = np.empty(points.shape[0], dtype=np.float64)
+    for row in range(m.shape[0]):
+        acc = np.multiply(x, m[row, 0])
+        acc += np.multiply(y, m[row, 1], out=term)
+        acc += np.multiply(z, m[row, 2], out=term)
+        acc += m[row, 3]
+        out[:, row] = acc
+    return out
 
 
 def _pixels_from_camera(cam: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Divide homogeneous image coordinates (N x 3, third = depth) and test the image bounds."""
     depth = cam[:, 2]
-    in_front = depth > 0
-    # Divide only where the depth is positive; other points get NaN and are out of view anyway.
-    safe = np.where(in_front, depth, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
-        uv = cam[:, :2] / safe[:, None]
+        u = cam[:, 0] / depth
+        v = cam[:, 1] / depth
     h, w = image_hw
-    in_view = in_front & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    uv = np.where(in_view[:, None], uv, np.nan)
-    return uv.astype(np.float64), in_view
+    # Only points in front of the camera (positive depth) can be in view.
+    in_view = depth > 0
+    in_view &= u >= 0
+    in_view &= u < w
+    in_view &= v >= 0
+    in_view &= v < h
+    uv = np.stack([u, v], axis=1)
+    uv[~in_view] = np.nan
+    return uv, in_view
 
 
 def project_to_image(
