@@ -17,8 +17,10 @@ worker seeding make it reproducible and different per worker.
 from __future__ import annotations
 
 import math
+import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -50,6 +52,32 @@ from .transforms import (
 PURPOSES = ("fusion", "lidar", "camera")
 #: Per-point keys padded by :func:`collate`, with their padding value.
 POINT_KEYS = {"proj_x": 0, "proj_y": 0, "unproj_range": 0.0, "point_labels": 0, "point_in_fov": False}
+
+
+_stage_times: dict[str, float] | None = None
+
+
+@contextmanager
+def record_stage_times() -> Iterator[dict[str, float]]:
+    """Within the block, the fusion data set adds the seconds each stage of a sample takes (read,
+    image decode, projection, camera + mapping, augmentation, normalisation) and :func:`collate`
+    its own, in this process, into the yielded dict; for ``benchmarks/bench_data.py``."""
+    global _stage_times
+    _stage_times = times = {}
+    try:
+        yield times
+    finally:
+        _stage_times = None
+
+
+@contextmanager
+def _stage(name: str) -> Iterator[None]:
+    if _stage_times is None:
+        yield
+        return
+    start = time.perf_counter()
+    yield
+    _stage_times[name] = _stage_times.get(name, 0.0) + time.perf_counter() - start
 
 
 def _rng() -> np.random.Generator:
@@ -162,15 +190,17 @@ class _KittiLayoutSource:
         the camera projection when calibration and image are there (lidar samples read the image
         size from the PNG header, without decoding it)."""
         frame = self.frames[index]
-        points = read_scan(frame.scan)
-        if frame.label.exists():
-            semantic, _ = read_label(frame.label, len(points))
-            labels = self.labels.map_labels(semantic, source=frame.label, strict=True)
-        else:
-            labels = np.zeros(len(points), dtype=np.int64)
+        with _stage("read scan + labels"):
+            points = read_scan(frame.scan)
+            if frame.label.exists():
+                semantic, _ = read_label(frame.label, len(points))
+                labels = self.labels.map_labels(semantic, source=frame.label, strict=True)
+            else:
+                labels = np.zeros(len(points), dtype=np.int64)
         rgb = view = None
         if image:
-            rgb = read_rgb(frame.image)
+            with _stage("image decode"):
+                rgb = read_rgb(frame.image)
             view = _kitti_camera_view(points, self.calib(frame), rgb.shape[:2])
         elif geometry and frame.calib.is_file() and frame.image.is_file():
             view = _kitti_camera_view(points, self.calib(frame), _png_size(frame.image))
@@ -346,17 +376,21 @@ class FusionDataset(Dataset):
         fusion = self.purpose == "fusion"
         frame = _usable(self.source.load(index, image=fusion, geometry=self.per_point))
         rng = _rng() if (self.augment["flip"] or self.augment["crop"]) else None
-        proj = self.project(frame.points)
+        with _stage("spherical projection"):
+            proj = self.project(frame.points)
         hw = (self.config.camera_image.height, self.config.camera_image.width)
-        image = None if frame.image is None else fit_camera(frame.image, None, hw)[0]
-        flipped = bool(rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"])
-        if flipped:
-            proj = flip_projection(proj)
-            if image is not None:
-                image = np.ascontiguousarray(image[:, ::-1])
-        # Empty pixels (index -1) read the appended 0: no special case for a scan of 0 points.
-        range_labels = np.append(frame.labels, 0)[proj.index_image]
-        range_image = normalise_range_image(proj, self.means, self.stds)
+        with _stage("augmentation (flip, crop)"):
+            image = None if frame.image is None else fit_camera(frame.image, None, hw)[0]
+            flipped = bool(rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"])
+            if flipped:
+                proj = flip_projection(proj)
+                if image is not None:
+                    image = np.ascontiguousarray(image[:, ::-1])
+        with _stage("labels + normalisation"):
+            # Empty pixels (index -1) read the appended 0: no special case for a scan of 0 points.
+            range_labels = np.append(frame.labels, 0)[proj.index_image]
+            range_image = normalise_range_image(proj, self.means, self.stds)
+            camera_image = None if image is None else normalise_camera(image)
         window = None
         if self.purpose == "lidar" and self.augment["crop"] is not None:
             window = random_range_crop(proj.height, proj.width, self.augment["crop"], rng)
@@ -368,24 +402,25 @@ class FusionDataset(Dataset):
             "range_labels": torch.from_numpy(np.ascontiguousarray(range_labels, dtype=np.int64)),
             "meta": frame.meta,
         }
-        uv = in_view = None
-        if self.per_point:
-            if frame.camera_view is not None:
-                uv, in_view = _camera_pixels(frame.camera_view, None, hw, flipped)
-            sample.update(_per_point(proj, frame.labels, in_view, window))
-        else:
-            sample["num_points"] = torch.tensor(proj.num_points)  # collate stacks it to the batch's (B,)
-        if fusion:
-            if uv is None:
-                # Only the pixels' winners inside the overlap crop reach the mapping.
-                crop_index = proj.index_image[self.crop.top:self.crop.top + self.crop.height,
-                                              self.crop.left:self.crop.left + self.crop.width]
-                winners = crop_index[crop_index >= 0]
-                uv = np.full((proj.num_points, 2), np.nan)
-                in_view = np.zeros(proj.num_points, dtype=bool)
-                uv[winners], in_view[winners] = _camera_pixels(frame.camera_view, winners, hw, flipped)
-            sample["camera_image"] = normalise_camera(image)
-            sample["mapping"] = torch.from_numpy(projection_mapping(proj, uv, in_view, self.crop, hw))
+        with _stage("camera projection + mapping"):
+            uv = in_view = None
+            if self.per_point:
+                if frame.camera_view is not None:
+                    uv, in_view = _camera_pixels(frame.camera_view, None, hw, flipped)
+                sample.update(_per_point(proj, frame.labels, in_view, window))
+            else:
+                sample["num_points"] = torch.tensor(proj.num_points)  # collate stacks it to the batch's (B,)
+            if fusion:
+                if uv is None:
+                    # Only the pixels' winners inside the overlap crop reach the mapping.
+                    crop_index = proj.index_image[self.crop.top:self.crop.top + self.crop.height,
+                                                  self.crop.left:self.crop.left + self.crop.width]
+                    winners = crop_index[crop_index >= 0]
+                    uv = np.full((proj.num_points, 2), np.nan)
+                    in_view = np.zeros(proj.num_points, dtype=bool)
+                    uv[winners], in_view[winners] = _camera_pixels(frame.camera_view, winners, hw, flipped)
+                sample["camera_image"] = camera_image
+                sample["mapping"] = torch.from_numpy(projection_mapping(proj, uv, in_view, self.crop, hw))
         return sample
 
 
@@ -496,6 +531,11 @@ class CameraDataset(Dataset):
 
 def collate(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Batch samples: stack tensors, pad per-point arrays to the longest scan, add ``num_points``."""
+    with _stage("collate"):
+        return _collate(samples)
+
+
+def _collate(samples: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     if not samples:
         raise ValueError("collate needs at least one sample")
     keys = set(samples[0])
