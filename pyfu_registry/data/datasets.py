@@ -329,10 +329,13 @@ class FusionDataset(Dataset):
     lidar purpose only, ``crop`` (random range-view window ``(h, w)``).
 
     Bad files found from sizes and existence at construction (truncated scan, label count
-    mismatch, missing image or calibration) raise :class:`DataError` naming the file, or, with
-    ``data.skip_bad_samples``, are skipped with one counted warning. Faults only visible when a
-    sample is read (an undecodable image, a label id outside the learning map) raise
-    :class:`DataError` naming the file from ``__getitem__``.
+    mismatch, missing image or calibration, a directory in place of a file) raise
+    :class:`DataError` naming the file, or, with ``data.skip_bad_samples``, are skipped with one
+    counted warning; so are scan folders without scans and (``training``) a sequence without
+    labels. Faults only visible when a sample is read (an undecodable image, a label id outside
+    the learning map) raise :class:`DataError` naming the file from ``__getitem__``.
+    ``training`` also skips zero-point scans with a warning; NaN / inf points follow
+    :func:`_usable`. ``per_point`` False leaves out the per-point arrays (training batches).
     """
 
     def __init__(self, config: DataConfig, sequences: Sequence[str], purpose: str = "fusion",
