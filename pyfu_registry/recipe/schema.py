@@ -6,7 +6,7 @@ pydantic model, so errors name the recipe path (``model.fusion.levels[1].block.p
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator
 
@@ -59,7 +59,8 @@ class FusionConfig(Section):
 
 
 class LateFusionConfig(Section):
-    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final).
+    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final);
+    without a PFB (the LF baseline) one module: lidar final fused with camera final.
 
     ``channels`` defaults to the PFB's channels; ``grid_stride`` is used only without a PFB
     (late fusion alone), where it defaults to the lidar backbone's ``final`` stride.
@@ -72,7 +73,12 @@ class LateFusionConfig(Section):
 
 class ModelConfig(Section):
     """The PyFu graph. Absent parts give the ablations: no ``fusion`` and no ``head`` is the
-    lidar backbone alone, or late fusion only when ``late_fusion`` is given."""
+    lidar backbone alone, or late fusion only when ``late_fusion`` is given.
+
+    ``guard``: when the run-time guard compares each plugin module's outputs with its declared
+    spec: ``first`` (first forward and whenever the input size changes), ``always`` (every
+    call, for debugging) or ``off``.
+    """
 
     num_classes: int = Field(20, ge=2)
     lidar_backbone: BackboneRef
@@ -81,6 +87,13 @@ class ModelConfig(Section):
     head: PluginRef | None = None
     late_fusion: LateFusionConfig | None = None
     checkpoint: str | None = None
+    guard: Literal["first", "always", "off"] = "first"
+
+    @field_validator("guard", mode="before")
+    @classmethod
+    def _yaml_booleans(cls, value: Any) -> Any:
+        # YAML 1.1 reads a bare ``off`` / ``on`` as a boolean
+        return {False: "off", True: "first"}.get(value, value) if isinstance(value, bool) else value
 
 
 class Recipe(Section):
