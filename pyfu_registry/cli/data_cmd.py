@@ -1,8 +1,10 @@
 """``pyfu data``: generate the synthetic data set, derive the overlap crop, render a sample.
 
-* ``pyfu data synth --out DIR`` — synthetic street scenes in the SemanticKITTI layout.
+* ``pyfu data synth --out DIR [--layout pandaset]`` — synthetic street scenes in the SemanticKITTI
+  layout, or in the PandaSet development kit's layout.
 * ``pyfu data overlap --dataset ROOT --sequences 08`` — the range-view window the camera sees,
-  from the calibration and the scans, printed as a recipe ``data.overlap`` entry.
+  from the calibration and the scans (SemanticKITTI layout, or PandaSet's front camera when ROOT
+  holds PandaSet sequences), printed as a recipe ``data.overlap`` entry.
 * ``pyfu data render --dataset ROOT --sequence 00 --frame 0 --out picture.png`` — camera image
   with the projected points, camera labels, and the range image by label and by range, stacked.
 """
@@ -44,18 +46,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
-    synth = sub.add_parser("synth", help="generate synthetic street scenes in the SemanticKITTI layout",
+    synth = sub.add_parser("synth", help="generate synthetic street scenes (SemanticKITTI or PandaSet layout)",
                            description="Procedural street scenes scanned by a multi-beam lidar and rendered by a "
-                           "KITTI-like camera, written as ROOT/sequences/XX/{velodyne,labels,image_2,image_2_labels,"
-                           "calib.txt,poses.txt} plus ROOT/stats.json (range-image normalisation).")
+                           "camera. --layout semantic_kitti (KITTI-like camera): ROOT/sequences/XX/{velodyne,labels,"
+                           "image_2,image_2_labels,calib.txt,poses.txt}. --layout pandaset (Pandar64 + PandarGT, "
+                           "front camera): ROOT/SEQ/{lidar,annotations/semseg,camera/front_camera,meta} as the "
+                           "PandaSet development kit lays them out. Both add ROOT/stats.json (range-image "
+                           "normalisation).")
     synth.add_argument("--out", required=True, type=Path, metavar="DIR", help="output root")
-    synth.add_argument("--sequences", default="00,08", help="comma-separated sequence names (default: 00,08)")
-    synth.add_argument("--scans", type=int, default=100, help="scans per sequence (default: 100)")
+    synth.add_argument("--layout", choices=("semantic_kitti", "pandaset"), default="semantic_kitti",
+                       help="on-disk layout (default: semantic_kitti)")
+    synth.add_argument("--sequences", help="comma-separated sequence names (default: 00,08; pandaset 001,002)")
+    synth.add_argument("--scans", type=int, default=None, help="scans per sequence (default: 100; pandaset 80)")
     synth.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    synth.add_argument("--beams", type=int, default=64, help="lidar beams, +2° ... -24.8° (default: 64)")
-    synth.add_argument("--columns", type=int, default=2048, help="firings per revolution (default: 2048)")
-    synth.add_argument("--image-size", type=_image_size, default=(376, 1241), metavar="HxW",
-                       help="camera image size (default: 376x1241)")
+    synth.add_argument("--beams", type=int, default=64,
+                       help="lidar beams, +2° ... -24.8° (pandaset: +15° ... -25°) (default: 64)")
+    synth.add_argument("--columns", type=int, default=None,
+                       help="firings per revolution (default: 2048; pandaset 1800)")
+    synth.add_argument("--image-size", type=_image_size, default=None, metavar="HxW",
+                       help="camera image size (default: 376x1241; pandaset 1080x1920)")
     synth.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                        help="worker processes (default: up to 2)")
     synth.add_argument("--overwrite", action="store_true",
@@ -88,37 +97,82 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.set_defaults(func=run_render)
 
 
-def _range_view(args: argparse.Namespace, root: Path) -> dict:
+def _range_view(args: argparse.Namespace, root: Path, pandaset: bool = False) -> dict:
+    """Range-view geometry: the arguments, else the synthetic set's scanner, else HDL-64E's (Pandar64's
+    for a PandaSet root)."""
     from ..data.synthetic.writer import read_stats
 
     stats = read_stats(root)
     scanner = (stats or {}).get("generator", {}).get("scanner", {})
+    default = (64, 1800, 15.0, -25.0) if pandaset else (64, 2048, 3.0, -25.0)
     return {
-        "height": args.height or scanner.get("beams", 64),
-        "width": args.width or scanner.get("columns", 2048),
-        "fov_up": args.fov_up if args.fov_up is not None else scanner.get("elevation_up_deg", 3.0),
-        "fov_down": args.fov_down if args.fov_down is not None else scanner.get("elevation_down_deg", -25.0),
+        "height": args.height or scanner.get("beams", default[0]),
+        "width": args.width or scanner.get("columns", default[1]),
+        "fov_up": args.fov_up if args.fov_up is not None else scanner.get("elevation_up_deg", default[2]),
+        "fov_down": args.fov_down if args.fov_down is not None else scanner.get("elevation_down_deg", default[3]),
     }
+
+
+def _pandaset_synth_config(args: argparse.Namespace):
+    from dataclasses import replace
+
+    from ..data.synthetic.pandaset_layout import PandaSetSynthConfig, pandar64, parse_pandaset_sequences
+
+    scanner = replace(pandar64(), beams=args.beams, columns=args.columns or 1800)
+    return PandaSetSynthConfig(sequences=parse_pandaset_sequences(args.sequences or "001,002"),
+                               scans=args.scans or 80, seed=args.seed, scanner=scanner,
+                               image_hw=args.image_size or (1080, 1920))
 
 
 def run_synth(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from ..data.synthetic import ScannerConfig, SynthConfig, write_dataset
+    from ..data.synthetic.pandaset_layout import write_pandaset
     from ..data.synthetic.writer import parse_sequences
 
-    if args.scans < 1 or args.beams < 2 or args.columns < 8:
+    if (args.scans is not None and args.scans < 1) or args.beams < 2 or (args.columns or 8) < 8:
         raise DataError("need --scans >= 1, --beams >= 2 and --columns >= 8")
-    config = SynthConfig(sequences=parse_sequences(args.sequences), scans=args.scans, seed=args.seed,
-                         scanner=ScannerConfig(beams=args.beams, columns=args.columns), image_hw=args.image_size)
+    if args.layout == "pandaset":
+        config = _pandaset_synth_config(args)
+    else:
+        config = SynthConfig(sequences=parse_sequences(args.sequences or "00,08"), scans=args.scans or 100,
+                             seed=args.seed, scanner=ScannerConfig(beams=args.beams, columns=args.columns or 2048),
+                             image_hw=args.image_size or (376, 1241))
     total = len(config.sequences) * config.scans
     with tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
-        stats = write_dataset(args.out, config, workers=max(1, args.workers), overwrite=args.overwrite,
-                              progress=bar.update)
+        if args.layout == "pandaset":
+            stats = write_pandaset(args.out, config, overwrite=args.overwrite, progress=bar.update)
+        else:
+            stats = write_dataset(args.out, config, workers=max(1, args.workers), overwrite=args.overwrite,
+                                  progress=bar.update)
     rate = total / max(bar.format_dict["elapsed"], 1e-9)
-    print(f"wrote {total} scans ({', '.join(config.sequences)}) to {args.out} at {rate:.1f} scans/s")
+    print(f"wrote {total} scans ({', '.join(config.sequences)}, {args.layout} layout) to {args.out} "
+          f"at {rate:.1f} scans/s")
     print(f"range-image normalisation (stats.json): means {stats['means']} stds {stats['stds']}")
     return 0
+
+
+def _is_pandaset(root: Path, sequences: list[str]) -> bool:
+    """PandaSet layout: ROOT/SEQ/lidar/ rather than ROOT/sequences/SEQ/velodyne/."""
+    return bool(sequences) and all((root / seq / "lidar").is_dir() for seq in sequences)
+
+
+def _pandaset_projections(root: Path, sequences: list[str], view: dict, max_scans: int):
+    """PandaSet: Pandar64 points in the sensor frame and whether the front camera sees them."""
+    from ..data import pandaset
+    from ..geometry.spherical import spherical_projection
+
+    for seq in sequences:
+        frames = pandaset.list_frames(root / seq)
+        if not frames:
+            raise DataError(f"{root / seq / 'lidar'}: no scans")
+        picks = np.unique(np.linspace(0, len(frames) - 1, min(max_scans, len(frames))).round().astype(int))
+        for i in picks:
+            frame = pandaset.load_frame(root / seq, frames[i], labels=False)
+            proj = spherical_projection(frame.points[:, :3], frame.points[:, 3], height=view["height"],
+                                        width=view["width"], fov_up=view["fov_up"], fov_down=view["fov_down"])
+            yield proj, frame.in_view
 
 
 def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: int):
@@ -128,6 +182,9 @@ def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: i
     from ..data.semantic_kitti import list_frames, read_scan
     from .eval_labels_cmd import image_size
 
+    if _is_pandaset(root, sequences):
+        yield from _pandaset_projections(root, sequences, view, max_scans)
+        return
     for seq in sequences:
         frames = list_frames(root, seq)
         if not frames:
@@ -147,8 +204,8 @@ def run_overlap(args: argparse.Namespace) -> int:
     from ..geometry.camera import overlap_crop_from_scans
     from ..specs import Crop
 
-    view = _range_view(args, args.dataset)
     sequences = [s for item in args.sequences for s in item.split(",") if s]
+    view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
     crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans), args.margin)
     if args.centred:
         half = max(view["width"] / 2 - crop.left, crop.left + crop.width - view["width"] / 2)

@@ -6,8 +6,7 @@
 # Cityscapes weights (set --set model.camera_backbone.checkpoint=PATH, nothing is downloaded)
 # and is trained in the fusion stage at its own learning rate (0.0001 EfficientPS, 0.001
 # PSPNet: the paper's values for PandaSet, which differ from the camera-stage ones).
-# Not published, our choice: epochs, bf16 autocast, and the sequence split (the paper follows
-# duerr2021lidarbased, not reproduced here: fill in data.train_sequences / valid_sequences).
+# Not published, our choice: epochs, bf16 autocast, and the sequence split (below).
 name: pandaset_base
 description: PyFu on PandaSet (PFB + PFH, BRB+BB fusion, EfficientPS camera backbone, full resolution)
 data:
@@ -16,16 +15,26 @@ data:
   # Pandar64: 64 channels, +15 / -25 deg; 0.2 deg horizontal resolution at 10 Hz -> 1800 columns.
   range_image: {height: 64, width: 1800, fov_up_deg: 15.0, fov_down_deg: -25.0}
   camera_image: {height: 1080, width: 1920}   # front camera, original resolution
-  # Overlap field of view (paper: 61 x 266 range-view pixels).
-  # Columns: front camera centred on the sensor's forward axis (yaw 0 -> column 900, assuming the
-  #   loader's sensor frame has x forward): (1800 - 266) // 2 = 767. (fx ~ 1970 px over 1920 px ->
-  #   horizontal FoV ~ 52 deg ~ 260 columns; 266 keeps a margin.)
-  # Rows: the camera's upper edge (~ +13.8 deg) lies just below the lidar's +15 deg, one to two
-  #   rows into the image (v = (15 - pitch) / 40 * 64): top = 1; the paper's 61 rows then end
-  #   at row 61 and leave out the bottom rows, which look at the ground below the camera's view.
+  # Overlap field of view (paper: 61 x 266 range-view pixels), located with `pyfu data overlap`
+  # on the PandaSet layout (front camera, Pandar64 points in the sensor frame, x forward):
+  #   pyfu data synth --layout pandaset --out data/pandaset_synth --sequences 001 --scans 3 --image-size 108x192
+  #   pyfu data overlap --dataset data/pandaset_synth --sequences 001 --centred
+  # prints {top: 4, left: 769, height: 51, width: 262} (the synthetic street's points; run it on
+  # real PandaSet sequences the same way). The paper's 61 x 266 window holding it, centred the
+  # same way: left = (1800 - 266) // 2 = 767; rows 1..61 hold rows 4..54 and leave out the
+  # bottom rows, which look at the ground below the camera's view.
   overlap: {top: 1, left: 767, height: 61, width: 266}
-  train_sequences: []                  # the paper's split (duerr2021lidarbased): set it here
-  valid_sequences: []
+  # Split: the paper follows duerr2021lidarbased, which does not publish its sequences. Ours: the
+  # 76 sequences with semantic annotations, in id order; the last 11 (115-158) validate, the
+  # other 65 train. (Frames are the 80 per sequence; Pandar64 points only.)
+  train_sequences: [
+    "001", "002", "003", "005", "011", "013", "015", "016", "017", "019", "021", "023", "024",
+    "027", "028", "029", "030", "032", "033", "034", "035", "037", "038", "039", "040", "041",
+    "042", "043", "044", "046", "052", "053", "054", "056", "057", "058", "064", "065", "066",
+    "067", "069", "070", "071", "072", "073", "077", "078", "080", "084", "088", "089", "090",
+    "094", "095", "097", "098", "101", "102", "103", "105", "106", "109", "110", "112", "113"]
+  valid_sequences: [
+    "115", "116", "117", "119", "120", "122", "123", "124", "139", "149", "158"]
   num_workers: 4
 model:
   num_classes: 15                      # 14 grouped classes + ignore
@@ -50,17 +59,16 @@ train:
   out_dir: runs/paper/pandaset
   precision: bf16
   sync_batchnorm: true
+  # Every row of Table III starts from the same pretrained lidar backbone and trains only its
+  # fusion stage (the camera backbone trains inside it: no camera labels on PandaSet). Run the
+  # table in order: 1. pandaset_lidar_only.yaml -> runs/paper/pandaset_lidar_only/lidar;
+  # 2. any fusion row, which starts from that checkpoint (init_from). The lidar stage's
+  # hyper-parameters (batch 16, Adam lr 0.001, flip 0.5, random crop 64 x 1024) live there.
   stages:
-    # Lidar backbone: batch 16, Adam lr 0.001, flip 0.5, random crop 64 x 1024.
-    - name: lidar
-      batch_size: 16
-      epochs: 150
-      optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [64, 1024]
     # Fusion: lidar backbone frozen, camera backbone trained at camera_lr; batch 8, Adam lr 0.001,
     # flip only, no crop.
     - name: fusion
+      init_from: runs/paper/pandaset_lidar_only/lidar
       batch_size: 8
       epochs: 50
       optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}

@@ -15,13 +15,8 @@ model:
 train:
   out_dir: runs/paper/pandaset_pfb_pspnet
   stages:
-    - name: lidar
-      batch_size: 16
-      epochs: 150
-      optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [64, 1024]
     - name: fusion
+      init_from: runs/paper/pandaset_lidar_only/lidar
       batch_size: 8
       epochs: 50
       optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}

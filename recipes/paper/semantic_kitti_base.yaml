@@ -53,27 +53,17 @@ train:
   out_dir: runs/paper/semantic_kitti
   precision: bf16
   sync_batchnorm: true
+  # Every row of Tables I-II starts from the same pretrained backbones and trains only its
+  # fusion stage (paper §IV-A). Run a table in order (DESIGN §7, docs/architecture.md):
+  #   1. semantic_kitti_lidar_only.yaml  -> runs/paper/semantic_kitti_lidar_only/lidar
+  #   2. semantic_kitti_camera.yaml      -> runs/paper/semantic_kitti_camera/camera (both backbones)
+  #   3. any fusion row (this stage), which starts from step 2's checkpoint.
+  # (The lidar and camera stages' hyper-parameters live in those two recipes.)
   stages:
-    # Lidar backbone: batch 16, SGD lr 0.07, flip 0.5, random crop 64 x 1024.
-    - name: lidar
-      batch_size: 16
-      epochs: 150
-      optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [64, 1024]
-    # Camera backbone (from Cityscapes weights): batch 4, lr 0.0007 (EfficientPS), flip,
-    # Gaussian blur p 0.5, random crop 300 x 600, rotation +-5 deg.
-    - name: camera
-      batch_size: 4
-      epochs: 200
-      optimizer: {name: sgd, lr: 0.0007, momentum: 0.9, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [300, 600]
-      blur: 0.5
-      rotation_deg: 5.0
     # Fusion: both backbones frozen (parameters and normalisation statistics), batch 16,
     # SGD lr 0.07, flip only, no crop (the overlap is small).
     - name: fusion
+      init_from: runs/paper/semantic_kitti_camera/camera
       batch_size: 16
       epochs: 50
       optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}

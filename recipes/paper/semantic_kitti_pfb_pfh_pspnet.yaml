@@ -1,6 +1,8 @@
 # Paper §IV-B / Table IV "PyFu (Ours)" (61.9 mIoU): PFB + PFH (BRB+BB) with PSPNet (dilated
 # ResNet-101) as camera backbone; KITTI images are small enough for full resolution (no extra
-# downsampling). Camera stage lr 0.0001 (PSPNet).
+# downsampling). Camera stage lr 0.0001 (PSPNet). Its camera backbone differs from the other
+# rows', so it trains its own camera stage, from the shared lidar-only checkpoint (run
+# semantic_kitti_lidar_only.yaml first); the fusion stage then starts from that camera stage.
 extends: [semantic_kitti_base.yaml]
 name: semantic_kitti_pfb_pfh_pspnet
 description: SemanticKITTI, PFB + PFH (BRB+BB), PSPNet camera backbone
@@ -12,13 +14,8 @@ model:
 train:
   out_dir: runs/paper/semantic_kitti_pfb_pfh_pspnet
   stages:
-    - name: lidar
-      batch_size: 16
-      epochs: 150
-      optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [64, 1024]
     - name: camera
+      init_from: runs/paper/semantic_kitti_lidar_only/lidar
       batch_size: 4
       epochs: 200
       optimizer: {name: sgd, lr: 0.0001, momentum: 0.9, weight_decay: 0.0001}

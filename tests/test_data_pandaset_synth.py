@@ -1,0 +1,199 @@
+"""The PandaSet path end to end at toy size: ``pyfu data synth --layout pandaset`` writes the
+development kit's layout, the project's PandaSet reader reads it back (sensor frame, classes,
+camera pixels), ``pyfu data overlap`` finds the front-camera crop on it, ``demo_pandaset.yaml``
+trains and evaluates on it, and a paper PandaSet row runs its fusion stage after the lidar-only
+row (the table in order)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from pyfu_registry.cli.main import main
+from pyfu_registry.data import pandaset
+from pyfu_registry.data.label_config import load_label_config
+from pyfu_registry.data.synthetic import ScannerConfig
+from pyfu_registry.data.synthetic.camera import render
+from pyfu_registry.data.synthetic.lidar import scan
+from pyfu_registry.data.synthetic.pandaset_layout import (
+    PandaSetSynthConfig, _lidar_to_camera, _RAW_TO_PANDASET, front_camera_intrinsics, matrix_to_pose)
+from pyfu_registry.data.synthetic.writer import SynthConfig, _sequence_key, sequence_scene
+from pyfu_registry.geometry.pandaset_geometry import pose_to_matrix
+from pyfu_registry.recipe import load_recipe
+
+REPO = Path(__file__).resolve().parents[1]
+BEAMS, COLUMNS, IMAGE = 16, 160, (36, 64)
+SYNTH_ARGS = ["--sequences", "1,2", "--scans", "3", "--beams", str(BEAMS), "--columns", str(COLUMNS),
+              "--image-size", f"{IMAGE[0]}x{IMAGE[1]}", "--seed", "5"]
+
+
+@pytest.fixture(scope="session")
+def pandaset_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pandaset_synth") / "pandaset"
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), *SYNTH_ARGS]) == 0
+    return root
+
+
+@pytest.fixture(scope="session")
+def toy_overlap(pandaset_root) -> dict:
+    return _overlap(pandaset_root)
+
+
+def _overlap(root: Path) -> dict:
+    import contextlib
+    import io
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["data", "overlap", "--dataset", str(root), "--sequences", "001", "002", "--centred", "--json"]) == 0
+    return json.loads(out.getvalue())
+
+
+def test_layout_files(pandaset_root) -> None:
+    seq = pandaset_root / "001"
+    for name in ("lidar/00.pkl.gz", "lidar/02.pkl.gz", "lidar/poses.json", "lidar/timestamps.json",
+                 "annotations/semseg/00.pkl.gz", "annotations/semseg/classes.json",
+                 "camera/front_camera/00.jpg", "camera/front_camera/intrinsics.json",
+                 "camera/front_camera/poses.json", "camera/front_camera/timestamps.json",
+                 "meta/gps.json", "meta/timestamps.json"):
+        assert (seq / name).is_file(), name
+    assert not list(pandaset_root.rglob("*.tmp*"))
+    lidar = pd.read_pickle(seq / "lidar" / "01.pkl.gz", compression="gzip")
+    assert list(lidar.columns) == ["x", "y", "z", "i", "t", "d"]
+    assert set(lidar["d"].unique()) == {0, 1}
+    assert lidar["i"].between(0, 255).all()
+    semseg = pd.read_pickle(seq / "annotations" / "semseg" / "01.pkl.gz", compression="gzip")
+    assert list(semseg.columns) == ["class"] and len(semseg) == len(lidar)
+    classes = pandaset.read_classes(seq)
+    assert len(classes) == 42 and classes[13] == "Car" and classes[41] == "Building"
+    assert len(json.loads((seq / "lidar" / "poses.json").read_text())) == 3
+    assert set(json.loads((seq / "camera" / "front_camera" / "intrinsics.json").read_text())) == {"fx", "fy", "cx", "cy"}
+
+
+def test_reader_gets_the_sensor_frame_points_back(pandaset_root) -> None:
+    """World frame on disk, sensor frame after the reader: the points the scanner produced."""
+    frame = 2
+    config = SynthConfig(scans=3, seed=5)
+    scene = sequence_scene(config, "001")
+    scanner = ScannerConfig(beams=BEAMS, columns=COLUMNS, elevation_up_deg=15.0, elevation_down_deg=-25.0,
+                            mount_height_m=1.9, max_range_m=200.0)
+    rng = np.random.default_rng([5, _sequence_key("001"), frame])
+    points, raw = scan(scene, (frame * 1.0, -2.0), scanner, rng)
+    loaded = pandaset.load_frame(pandaset_root / "001", frame)
+    assert loaded.points.shape == points.shape
+    np.testing.assert_allclose(loaded.points[:, :3], points[:, :3], atol=1e-3)
+    np.testing.assert_allclose(loaded.points[:, 3], np.round(points[:, 3] * 255) / 255, atol=1e-6)
+    expected = np.array([_RAW_TO_PANDASET[int(v)] for v in raw])
+    np.testing.assert_array_equal(loaded.raw_labels, expected)
+    grouped = load_label_config("pandaset").map_labels(loaded.raw_labels)
+    assert grouped.min() >= 1 and grouped.max() <= 14  # every synthetic class has a group
+
+
+def test_camera_pixels_show_the_points_surface(pandaset_root) -> None:
+    """The reader's camera projection (poses + intrinsics on disk) lands points on the pixels that
+    render their own surface."""
+    frame = 1
+    loaded = pandaset.load_frame(pandaset_root / "001", frame)
+    scene = sequence_scene(SynthConfig(scans=3, seed=5), "001")
+    k = front_camera_intrinsics(IMAGE)
+    calib = {"P2": np.array([[k["fx"], 0, k["cx"], 0], [0, k["fy"], k["cy"], 0], [0, 0, 1, 0]], dtype=float),
+             "Tr": _lidar_to_camera()}
+    _, pixel_raw = render(scene, np.array([frame * 1.0, -2.0, 1.9]), calib, IMAGE)
+    pixel_class = np.vectorize(lambda v: _RAW_TO_PANDASET.get(int(v), 0))(pixel_raw)
+    uv = np.floor(loaded.pixels_uv[loaded.in_view]).astype(int)
+    assert len(uv) > 50
+    agree = pixel_class[uv[:, 1], uv[:, 0]] == loaded.raw_labels[loaded.in_view]
+    assert agree.mean() > 0.8
+
+
+def test_pose_round_trip() -> None:
+    rng = np.random.default_rng(0)
+    for yaw in (0.0, 1.0, np.pi - 1e-3, -2.5):
+        matrix = np.eye(4)
+        matrix[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+        matrix = matrix @ np.linalg.inv(_lidar_to_camera())
+        matrix[:3, 3] = rng.normal(size=3)
+        np.testing.assert_allclose(pose_to_matrix(matrix_to_pose(matrix)), matrix, atol=1e-9)
+
+
+def test_overlap_finds_the_front_camera_window(toy_overlap) -> None:
+    crop = toy_overlap["overlap"]
+    assert toy_overlap["range_image"] == {"height": BEAMS, "width": COLUMNS, "fov_up_deg": 15.0, "fov_down_deg": -25.0}
+    assert toy_overlap["centred"]
+    # The front camera (~52 deg wide) around yaw 0 (column W / 2).
+    assert abs(crop["width"] - COLUMNS * 52 / 360) <= 4
+    assert crop["left"] + crop["width"] / 2 == COLUMNS / 2
+
+
+def test_synth_refuses_stale_frames(pandaset_root, tmp_path) -> None:
+    root = tmp_path / "ps"
+    args = ["--sequences", "1", "--beams", "4", "--columns", "16", "--image-size", "9x16"]
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--scans", "2", *args]) == 0
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--scans", "1", *args]) == 2
+    assert (root / "001" / "lidar" / "01.pkl.gz").is_file()  # nothing already written is lost
+
+
+def _toy_overrides(root: Path, overlap: dict, out_dir: Path) -> list[str]:
+    o = overlap["overlap"]
+    return [f"data.root={root}", f"train.out_dir={out_dir}", "data.num_workers=0",
+            f"data.range_image={{height: {BEAMS}, width: {COLUMNS}, fov_up_deg: 15.0, fov_down_deg: -25.0}}",
+            f"data.camera_image={{height: {IMAGE[0]}, width: {IMAGE[1]}}}",
+            f"data.overlap={{top: {o['top']}, left: {o['left']}, height: {o['height']}, width: {o['width']}}}",
+            'data.train_sequences=["001"]', 'data.valid_sequences=["002"]', "train.progress=false"]
+
+
+def _tiny_stages(n: int) -> list[str]:
+    out = []
+    for i in range(n):
+        out += [f"train.stages[{i}].iterations=2", f"train.stages[{i}].epochs=null", f"train.stages[{i}].batch_size=2",
+                f"train.stages[{i}].val_every=null"]
+    return out
+
+
+ENGINE_PENDING = pytest.mark.xfail(
+    strict=False, reason="the fusion stage with train_camera still requires camera weights from a previous stage "
+                         "(engine change of issue 9, not merged into this branch yet)")
+
+
+@ENGINE_PENDING
+def test_demo_pandaset_trains_and_evaluates(pandaset_root, toy_overlap, tmp_path) -> None:
+    from pyfu_registry.evaluate import evaluate
+    from pyfu_registry.train.engine import train
+
+    overrides = _toy_overrides(pandaset_root, toy_overlap, tmp_path / "run") + _tiny_stages(2) + [
+        "model.fusion.channels=8", "model.head.params.channels=8", "model.late_fusion.channels=8"]
+    recipe = load_recipe(REPO / "recipes" / "demo_pandaset.yaml", overrides)
+    results = train(recipe)
+    assert [r.name for r in results] == ["lidar", "fusion"]
+    report = evaluate(recipe, str(tmp_path / "run" / "fusion"), batch_size=2)
+    assert report["fused"] is not None and report["scans"] == 3
+    assert 0.0 <= report["fused"]["points"]["miou"] <= 1.0
+
+
+PAPER_TOY = ["model.lidar_backbone.params={width_mult: 0.25, depth_mult: 0.25, fpn_channels: 8, head_channels: 8}",
+             "model.fusion.channels=8", "train.precision=fp32", "train.sync_batchnorm=false"]
+
+
+@ENGINE_PENDING
+def test_paper_pandaset_table_in_order(pandaset_root, toy_overlap, tmp_path) -> None:
+    """Table III in order at toy size: the lidar-only row, then a fusion row from its checkpoint
+    (init_from), the camera backbone (EfficientPS, toy width) trained inside the fusion stage."""
+    from pyfu_registry.train.engine import train
+
+    paper = REPO / "recipes" / "paper"
+    lidar_run = tmp_path / "lidar_only"
+    lidar = load_recipe(paper / "pandaset_lidar_only.yaml",
+                        _toy_overrides(pandaset_root, toy_overlap, lidar_run) + _tiny_stages(1) + PAPER_TOY[:1]
+                        + ["train.stages[0].crop=null", "train.precision=fp32", "train.sync_batchnorm=false"])
+    train(lidar)
+    row = load_recipe(paper / "pandaset_pfb_pfh_efficientps.yaml",
+                      _toy_overrides(pandaset_root, toy_overlap, tmp_path / "row") + _tiny_stages(1) + PAPER_TOY + [
+                          "model.camera_backbone.params={width_mult: 0.25, depth_mult: 0.25, fpn_channels: 8, "
+                          "head_channels: 8}", "model.head.params.channels=8",
+                          f"train.stages[0].init_from={lidar_run / 'lidar'}"])
+    (result,) = train(row)
+    assert result.name == "fusion" and result.complete
