@@ -3,10 +3,12 @@
 Reported in one run (SemanticKITTI dev-kit definitions, one confusion matrix over the split):
 
 * ``fused.range_view``: range-view pixels inside the overlap crop, fused logits vs ``range_labels``;
-* ``fused.points``: per point after kNN post-processing (RangeNet++) for points with
-  ``point_in_fov``; the fused labels fill the crop, the lidar fallback the rest of the range view;
-* ``lidar.range_view`` / ``lidar.points``: the same with the lidar backbone's own logits (the
-  fallback when the camera is missing);
+* ``fused.points``: per point after kNN post-processing (RangeNet++) for the points of the
+  overlap -- in the camera image (``point_in_fov``) *and* on a range-view pixel inside the crop,
+  the set the paper evaluates on; ``fused.points_camera_fov``: every point in the camera image,
+  where points outside the crop (PandaSet: outside its 61 rows) get the lidar fallback's label;
+* ``lidar.range_view`` / ``lidar.points`` / ``lidar.points_camera_fov``: the same with the lidar
+  backbone's own logits (the fallback when the camera is missing);
 * ``lidar.all_points``: the lidar backbone on every point of the scan (no FoV restriction).
 """
 
@@ -122,6 +124,14 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
                                  lidar_pts, fused_pts, in_overlap, b, batch)
 
 
+def point_sets(scan: ScanPrediction, labels: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Labelled points of each reported set: ``points`` (crop and camera: the overlap) and
+    ``points_camera_fov`` (camera image only)."""
+    labelled = labels != 0
+    in_view = scan.batch["point_in_fov"][scan.batch_index, :labels.shape[0]]
+    return {"points": scan.in_overlap & labelled, "points_camera_fov": in_view & labelled}
+
+
 def _report(matrix, names: list[str]) -> dict[str, Any]:
     """mIoU (dev kit: absent classes count 0), per-class IoU, and the mIoU over the classes present
     in the ground truth (``miou_present``, a readable figure for data sets with few classes)."""
@@ -156,7 +166,9 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
     names = class_names(recipe, k)
     has_camera = getattr(loaded.model, "camera_backbone", None) is not None and use_camera
     loader = evaluation_loader(recipe, split, "fusion" if has_camera else "lidar", data, batch_size)
-    cm = {key: ConfusionMatrix(k) for key in ("fused_rv", "fused_pt", "lidar_rv", "lidar_pt", "lidar_all")}
+    sets = ("points", "points_camera_fov")
+    cm = {key: ConfusionMatrix(k) for key in ("fused_rv", "lidar_rv", "lidar_all")}
+    cm.update({f"{side}_{name}": ConfusionMatrix(k) for side in ("fused", "lidar") for name in sets})
     scans = 0
     for scan in predict_scans(loaded, loader, crop, k, device=dev, precision=precision, use_camera=use_camera,
                               knn=knn, max_batches=max_batches):
@@ -168,17 +180,20 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
         cm["lidar_rv"].update(scan.lidar_rv[window][keep], target_rv[keep])
         n = scan.lidar_points.shape[0]
         gt = scan.batch["point_labels"][scan.batch_index, :n]
-        fov = scan.batch["point_in_fov"][scan.batch_index, :n] & (gt != 0)
-        cm["lidar_pt"].update(scan.lidar_points[fov], gt[fov])
+        masks = point_sets(scan, gt)
+        for name, mask in masks.items():
+            cm[f"lidar_{name}"].update(scan.lidar_points[mask], gt[mask])
         cm["lidar_all"].update(scan.lidar_points[gt != 0], gt[gt != 0])
         if scan.fused_rv is not None:
             cm["fused_rv"].update(scan.fused_rv[window][keep], target_rv[keep])
-            cm["fused_pt"].update(scan.fused_points[fov], gt[fov])
+            for name, mask in masks.items():
+                cm[f"fused_{name}"].update(scan.fused_points[mask], gt[mask])
     if scans == 0:
         raise PyfuError("no scans were evaluated")
     fused = None
     if cm["fused_rv"].num_points:
-        fused = {"range_view": _report(cm["fused_rv"], names), "points": _report(cm["fused_pt"], names)}
+        fused = {"range_view": _report(cm["fused_rv"], names),
+                 **{name: _report(cm[f"fused_{name}"], names) for name in sets}}
     elif loaded.fused_available is False and getattr(loaded.model, "fusion_network", None) is not None:
         print(f"pyfu: {checkpoint} holds no trained fusion network (stage {loaded.stage!r}); "
               "reporting the lidar backbone only", file=sys.stderr)
@@ -187,7 +202,8 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
         "crop": {"top": crop.top, "left": crop.left, "height": crop.height, "width": crop.width},
         "knn": knn, "modules": loaded.modules,
         "fused": fused,
-        "lidar": {"range_view": _report(cm["lidar_rv"], names), "points": _report(cm["lidar_pt"], names),
+        "lidar": {"range_view": _report(cm["lidar_rv"], names),
+                  **{name: _report(cm[f"lidar_{name}"], names) for name in sets},
                   "all_points": _report(cm["lidar_all"], names)},
     }
 
@@ -196,17 +212,16 @@ def format_report(report: dict[str, Any]) -> str:
     """Human-readable summary with a per-class table."""
     lines = [f"recipe {report['recipe']}  checkpoint {report['checkpoint']}  ({report['scans']} scans, {report['split']})",
              f"overlap crop {report['crop']}"]
-    rows = []
-    if report["fused"]:
-        rows.append(("fused (PyFu)", report["fused"]["range_view"], report["fused"]["points"]))
-    rows.append(("lidar fallback", report["lidar"]["range_view"], report["lidar"]["points"]))
-    lines.append(f"{'':16} {'mIoU range view':>16} {'mIoU points (kNN, FoV)':>24}")
-    for name, rv, pt in rows:
-        lines.append(f"{name:16} {100 * rv['miou']:16.1f} {100 * pt['miou']:24.1f}")
-    lines.append(f"{'lidar all points':16} {'':16} {100 * report['lidar']['all_points']['miou']:24.1f}")
+    parts = [("fused (PyFu)", report["fused"])] if report["fused"] else []
+    parts.append(("lidar fallback", report["lidar"]))
+    rows = [(name, part["range_view"], part["points"], part["points_camera_fov"]) for name, part in parts]
+    lines.append(f"{'':16} {'mIoU range view':>16} {'mIoU points (kNN, overlap)':>27} {'(camera FoV)':>13}")
+    for name, rv, pt, fov in rows:
+        lines.append(f"{name:16} {100 * rv['miou']:16.1f} {100 * pt['miou']:27.1f} {100 * fov['miou']:13.1f}")
+    lines.append(f"{'lidar all points':16} {'':16} {100 * report['lidar']['all_points']['miou']:27.1f}")
     lines.append("")
-    header = f"{'class':16}" + "".join(f"{name:>16}" for name, _, _ in rows)
-    lines.append(header + "   (IoU %, points in FoV)")
+    header = f"{'class':16}" + "".join(f"{row[0]:>16}" for row in rows)
+    lines.append(header + "   (IoU %, points of the overlap: crop and camera)")
     for cls in rows[0][2]["per_class"]:
-        lines.append(f"{cls:16}" + "".join(f"{100 * pt['per_class'][cls]:16.1f}" for _, _, pt in rows))
+        lines.append(f"{cls:16}" + "".join(f"{100 * row[2]['per_class'][cls]:16.1f}" for row in rows))
     return "\n".join(lines)

@@ -52,3 +52,19 @@ def test_aligning_irb_expands_relative_to_its_output() -> None:
     first = next(m for m in align.modules() if isinstance(m, torch.nn.Conv2d))
     assert (first.in_channels, first.out_channels) == (2048, 4 * 128)
     assert sum(p.numel() for p in align.parameters()) < 2_000_000
+
+
+def test_fused_point_set_is_crop_and_camera() -> None:
+    """Points in the camera image but outside the crop count in ``points_camera_fov`` only."""
+    from pyfu_registry.evaluate import ScanPrediction, point_in_crop, point_sets
+    from pyfu_registry.specs import Crop
+
+    crop = Crop(1, 2, 2, 3)
+    px, py = torch.tensor([2, 4, 5, 3, 3]), torch.tensor([1, 2, 2, 0, 1])
+    in_view = torch.tensor([True, True, True, True, False])
+    labels = torch.tensor([1, 2, 0, 3, 4])
+    scan = ScanPrediction({}, None, None, None, None, in_view & point_in_crop(px, py, crop), 0,
+                          {"point_in_fov": in_view[None]})
+    sets = point_sets(scan, labels)
+    assert sets["points"].tolist() == [True, True, False, False, False]
+    assert sets["points_camera_fov"].tolist() == [True, True, False, True, False]
