@@ -10,7 +10,15 @@ round runs every component in both precisions once. PFH = pyramid head +
 late fusion + classifier (+ upsampling to the crop); PFB includes pooling the projection mapping.
 
     .venv/bin/python benchmarks/bench_paper_models.py [--recipe R] [--runs 3] [--warmup 1] [--no-bf16]
-        [--channels-last] [--threads N] [--stat median|min]
+        [--channels-last] [--threads N] [--stat median|min] [--baseline-set KEY=VALUE ...]
+
+``--baseline-set`` builds a second model from the same recipe with those overrides and times
+both round robin in the same run, then prints the ratios (recipe / baseline). The stage
+numbering used before issue 11, for example:
+
+    --baseline-set "model.lidar_backbone.params.taps=[3,4,6]" "model.camera_backbone.params.taps=[3,4,6]"
+        "model.fusion.levels[0].grid_stride=[2,4]" "model.fusion.levels[1].grid_stride=[4,8]"
+        "model.fusion.levels[2].grid_stride=[8,16]"
 
 Latencies on a shared machine move with its load (printed at start and end): with two OpenMP
 threads on a busy 2-core machine every barrier waits for a descheduled thread and latencies grow
@@ -121,6 +129,22 @@ def matmul_flops_per_second(dtype: torch.dtype, n: int, warmup: int = 2, runs: i
     return 2 * n ** 3 / min(seconds(lambda: torch.mm(a, b), warmup, runs, autocast=False))
 
 
+def prepare(recipe, channels_last: bool) -> tuple[dict[str, int], dict[str, int], dict[str, Callable], dict]:
+    """Parameter counts, FLOPs, component callables and model inputs of one recipe's model."""
+    flops = count_flops(recipe)
+    torch.manual_seed(0)
+    model = build_model(recipe).eval()
+    fn = model.fusion_network
+    counts = {"lidar backbone": params(model.lidar_backbone), "camera backbone": params(model.camera_backbone),
+              "PFB": params(fn.pfb), "PFH": params(fn.head) + params(fn.late_fusion) + params(fn.classifier)}
+    counts["total"] = params(model)
+    inputs = make_inputs(recipe)
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+        inputs = {k: v.contiguous(memory_format=torch.channels_last) for k, v in inputs.items()}
+    return counts, flops, fusion_parts(model), inputs
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--recipe", default=str(DEFAULT_RECIPE))
@@ -131,65 +155,77 @@ def main() -> None:
     parser.add_argument("--channels-last", action="store_true", help="model and images in channels_last memory format")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's choice)")
     parser.add_argument("--stat", choices=("median", "min"), default="median", help="latency statistic over the runs")
+    parser.add_argument("--baseline-set", nargs="+", default=None, metavar="KEY=VALUE",
+                        help="also time the recipe with these overrides (a baseline), round robin in the same run, "
+                             "and print the ratios")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
 
     recipe = load_recipe(args.recipe)
+    recipes = {"recipe": recipe}
+    if args.baseline_set:
+        recipes["baseline"] = load_recipe(args.recipe, args.baseline_set)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"recipe {recipe.name}: range {recipe.data.range_image.height}x{recipe.data.range_image.width}, "
           f"camera {recipe.data.camera_image.height}x{recipe.data.camera_image.width}, "
           f"crop {recipe.data.overlap.height}x{recipe.data.overlap.width}")
+    if args.baseline_set:
+        print(f"baseline: the same recipe with {' '.join(args.baseline_set)}")
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, "
           f"{'channels_last' if args.channels_last else 'NCHW'}, load average {load:.2f} at start")
 
     t0 = time.perf_counter()
-    flops = count_flops(recipe)
-    torch.manual_seed(0)
-    model = build_model(recipe).eval()
-    fn = model.fusion_network
-    counts = {"lidar backbone": params(model.lidar_backbone), "camera backbone": params(model.camera_backbone),
-              "PFB": params(fn.pfb), "PFH": params(fn.head) + params(fn.late_fusion) + params(fn.classifier)}
-    counts["total"] = params(model)
-    inputs = make_inputs(recipe)
-    if args.channels_last:
-        model = model.to(memory_format=torch.channels_last)
-        inputs = {k: v.contiguous(memory_format=torch.channels_last) for k, v in inputs.items()}
-    parts = fusion_parts(model)
-
+    prepared = {key: prepare(r, args.channels_last) for key, r in recipes.items()}
     dtypes = [("fp32", False)] + ([] if args.no_bf16 else [("bf16", True)])
     peaks = {"fp32": matmul_flops_per_second(torch.float32, args.matmul_size)}
     if not args.no_bf16:
         peaks["bf16"] = matmul_flops_per_second(torch.bfloat16, args.matmul_size)
     states = {}
-    for label, autocast in dtypes:
-        ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
-        with torch.inference_mode(), ctx:
-            states[label] = chain(parts, inputs)
-    # Round robin (every component and precision once per round), so that load changes on a
-    # shared machine spread over all entries instead of hitting one.
-    times: dict[str, dict[str, list[float]]] = {label: {name: [] for name in parts} for label, _ in dtypes}
-    for round_index in range(args.warmup + args.runs):
+    for key, (_, _, parts, inputs) in prepared.items():
         for label, autocast in dtypes:
-            for name, f in parts.items():
-                t = seconds(lambda f=f, st=states[label]: f(st), 0, 1, autocast)
-                if round_index >= args.warmup:
-                    times[label][name] += t
+            ctx = torch.autocast("cpu", dtype=torch.bfloat16) if autocast else contextlib.nullcontext()
+            with torch.inference_mode(), ctx:
+                states[key, label] = chain(parts, inputs)
+    # Round robin (every model, component and precision once per round), so that load changes on
+    # a shared machine spread over all entries instead of hitting one.
+    names = list(prepared["recipe"][2])
+    times = {(key, label): {name: [] for name in names} for key in prepared for label, _ in dtypes}
+    for round_index in range(args.warmup + args.runs):
+        for key, (_, _, parts, _) in prepared.items():
+            for label, autocast in dtypes:
+                for name, f in parts.items():
+                    t = seconds(lambda f=f, st=states[key, label]: f(st), 0, 1, autocast)
+                    if round_index >= args.warmup:
+                        times[key, label][name] += t
     reduce = statistics.median if args.stat == "median" else min
-    latency = {label: {name: reduce(ts) for name, ts in per.items()} for label, per in times.items()}
+    latency = {k: {name: reduce(ts) for name, ts in per.items()} for k, per in times.items()}
 
-    header = f"{'component':<16} {'params (M)':>10} {'GFLOP':>8}"
-    for label in latency:
-        header += f" {label + ' ms':>10} {label + ' GFLOP/s':>13} {'% ' + label + ' mm':>10}"
-    print()
-    print(header)
-    print("-" * len(header))
-    for name in parts:
-        row = f"{name:<16} {counts[name] / 1e6:>10.2f} {flops[name] / 1e9:>8.1f}"
-        for label, lat in latency.items():
-            rate = flops[name] / lat[name]
-            row += f" {lat[name] * 1e3:>10.1f} {rate / 1e9:>13.1f} {100 * rate / peaks[label]:>9.1f}%"
-        print(row)
+    for key, (counts, flops, _, _) in prepared.items():
+        header = f"{key + ': component':<26} {'params (M)':>10} {'GFLOP':>8}"
+        for label, _ in dtypes:
+            header += f" {label + ' ms':>10} {label + ' GFLOP/s':>13} {'% ' + label + ' mm':>10}"
+        print()
+        print(header)
+        print("-" * len(header))
+        for name in names:
+            row = f"{name:<26} {counts[name] / 1e6:>10.2f} {flops[name] / 1e9:>8.1f}"
+            for label, _ in dtypes:
+                lat = latency[key, label][name]
+                rate = flops[name] / lat
+                row += f" {lat * 1e3:>10.1f} {rate / 1e9:>13.1f} {100 * rate / peaks[label]:>9.1f}%"
+            print(row)
+    if "baseline" in prepared:
+        header = f"{'recipe / baseline':<26} {'params':>10} {'GFLOP':>8}" + "".join(f" {label + ' ms':>10}" for label, _ in dtypes)
+        print()
+        print(header)
+        print("-" * len(header))
+        (c1, f1, _, _), (c0, f0, _, _) = prepared["recipe"], prepared["baseline"]
+        for name in names:
+            row = f"{name:<26} {c1[name] / max(c0[name], 1):>10.2f} {f1[name] / max(f0[name], 1):>8.2f}"
+            row += "".join(f" {latency['recipe', label][name] / latency['baseline', label][name]:>10.2f}"
+                           for label, _ in dtypes)
+            print(row)
     print()
     for label, peak in peaks.items():
         print(f"plain {label} matmul {args.matmul_size}^3: {peak / 1e9:.1f} GFLOP/s")
