@@ -131,8 +131,11 @@ def run_synth(args: argparse.Namespace) -> int:
     from ..data.synthetic.pandaset_layout import write_pandaset
     from ..data.synthetic.writer import parse_sequences
 
+    from ..outputs import prepare_output_dir
+
     if (args.scans is not None and args.scans < 1) or args.beams < 2 or (args.columns or 8) < 8:
         raise DataError("need --scans >= 1, --beams >= 2 and --columns >= 8")
+    prepare_output_dir(args.out)
     if args.layout == "pandaset":
         config = _pandaset_synth_config(args)
     else:
