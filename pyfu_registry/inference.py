@@ -97,7 +97,7 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
         if max_batches is not None and index >= max_batches:
             break
         tensors = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        with PRECISIONS[precision].autocast(device):
+        with precision.autocast(device):
             if fuse and "camera_image" in tensors:
                 out = model(tensors["range_image"], tensors["camera_image"], tensors["mapping"])
             else:

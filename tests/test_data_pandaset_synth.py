@@ -154,12 +154,6 @@ def _tiny_stages(n: int) -> list[str]:
     return out
 
 
-ENGINE_PENDING = pytest.mark.xfail(
-    strict=False, reason="the fusion stage with train_camera still requires camera weights from a previous stage "
-                         "(engine change of issue 9, not merged into this branch yet)")
-
-
-@ENGINE_PENDING
 def test_demo_pandaset_trains_and_evaluates(pandaset_root, toy_overlap, tmp_path) -> None:
     from pyfu_registry.evaluate import evaluate
     from pyfu_registry.train.engine import train
@@ -178,7 +172,6 @@ PAPER_TOY = ["model.lidar_backbone.params={width_mult: 0.25, depth_mult: 0.25, f
              "model.fusion.channels=8", "train.precision=fp32", "train.sync_batchnorm=false"]
 
 
-@ENGINE_PENDING
 def test_paper_pandaset_table_in_order(pandaset_root, toy_overlap, tmp_path) -> None:
     """Table III in order at toy size: the lidar-only row, then a fusion row from its checkpoint
     (init_from), the camera backbone (EfficientPS, toy width) trained inside the fusion stage."""
