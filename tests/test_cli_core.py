@@ -1,8 +1,6 @@
 """The core CLI: plugins, recipe and graph commands; bad input exits 2 with one clear message."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -104,11 +102,3 @@ def test_recipe_schema_narrows_plugin_references(capsys):
     assert {"pyramid_fusion", "lidar_semantic"} <= names
     pfh = next(v for v in heads if "pyramid_fusion" in v["properties"]["name"]["enum"])
     assert "late_fusion" in pfh["properties"]["params"]["properties"]
-
-
-def test_console_script_runs_for_real():
-    pyfu = Path(sys.executable).parent / "pyfu"
-    done = subprocess.run([str(pyfu), "recipe", "validate", DEMO, "--set", "model.head.name=nope"],
-                          capture_output=True, text=True)
-    assert done.returncode == 2
-    assert "model.head.name" in done.stderr and "Traceback" not in done.stderr

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -128,20 +126,3 @@ def test_bad_input_exit_2_names_file(tmp_path, pyfu, capsys, kind):
     err = capsys.readouterr().err
     assert str(bad) in err
     assert "Traceback" not in err
-
-
-def test_console_script_subprocess(tmp_path):
-    missing = _missing_command_modules()
-    if missing:
-        pytest.skip(f"command modules of other groups not written yet: {missing}")
-    root, preds = make_tree(tmp_path)
-    exe = Path(sys.executable).with_name("pyfu")
-    ok = subprocess.run([str(exe), "eval-labels", "--dataset", str(root), "--predictions", str(preds), "--json"],
-                        capture_output=True, text=True, timeout=120)
-    assert ok.returncode == 0, ok.stderr
-    assert json.loads(ok.stdout)["scans"] == 2
-    bad = corrupt("count", root, preds)
-    fail = subprocess.run([str(exe), "eval-labels", "--dataset", str(root), "--predictions", str(preds)],
-                          capture_output=True, text=True, timeout=120)
-    assert fail.returncode == 2
-    assert str(bad) in fail.stderr

@@ -1,6 +1,7 @@
 """The paper backbones (efficientps_rv, efficientps, pspnet): static specs exact for any input size
 (full-size models on the meta device, no weights allocated), encoder parameter counts equal to
-torchvision's own models, small real-weight variants through the conformance kit."""
+torchvision's own models; their small real-weight variants run through the conformance kit in
+test_conformance.py (once per installed plugin)."""
 
 from __future__ import annotations
 
@@ -158,13 +159,3 @@ def test_small_variants_forward_odd_sizes(plugin, raw, input_spec) -> None:
             out = module(torch.randn(2, input_spec.channels, *hw))
         _assert_matches_spec(plugin, params, input_spec, out, hw)
         assert all(torch.isfinite(t).all() for t in (*out.pyramid, out.final, out.logits))
-
-
-@pytest.mark.parametrize("plugin_class", [EfficientPSRangeView, EfficientPS, PSPNet])
-def test_conformance(plugin_class) -> None:
-    """The kit's checks on each plugin's ``conformance_params`` (a small variant of the same network)."""
-    conformance = pytest.importorskip("pyfu_registry.conformance")
-    if not hasattr(conformance, "run_checks"):
-        pytest.skip("conformance kit not available")
-    report = conformance.run_checks(plugin_class)
-    assert report.passed, str(report)
