@@ -28,7 +28,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 EQUIVALENT = REPO / "scripts" / "mutation_equivalent.txt"
-WEAK_SPOTS = ("tests/test_weak_spots_*.py",)
+# The edge-case tests of tests/test_weak_spots_evaluation.py that need no training.
+EDGES = "tests/test_weak_spots_evaluation.py::test_{}"
+TRAINING = ("tests/test_train_resume.py", "tests/test_train_stages.py", "tests/test_weak_spots_training.py")
 
 
 @dataclass(frozen=True)
@@ -54,20 +56,25 @@ class Target:
 
 TARGETS: dict[str, Target] = {
     "spherical": Target("pyfu_registry/geometry/spherical.py",
-                        ("tests/test_geometry_spherical.py", "tests/test_postprocess.py", *WEAK_SPOTS)),
-    "camera": Target("pyfu_registry/geometry/camera.py", ("tests/test_geometry_camera.py", *WEAK_SPOTS)),
-    "postprocess": Target("pyfu_registry/postprocess.py", ("tests/test_postprocess.py", *WEAK_SPOTS)),
-    "metrics": Target("pyfu_registry/metrics.py", ("tests/test_metrics.py", *WEAK_SPOTS)),
-    "loader": Target("pyfu_registry/recipe/loader.py", ("tests/test_recipe_loading.py", *WEAK_SPOTS)),
-    "registry": Target("pyfu_registry/registry.py", ("tests/test_registry.py", *WEAK_SPOTS)),
-    "checkpoint": Target("pyfu_registry/train/checkpoint.py",
-                         ("tests/test_train_resume.py", "tests/test_train_stages.py", *WEAK_SPOTS)),
-    "freeze": Target("pyfu_registry/train/freeze.py", ("tests/test_train_stages.py", *WEAK_SPOTS)),
-    "handover": Target("pyfu_registry/train/engine.py",
-                       ("tests/test_train_resume.py", "tests/test_train_stages.py", *WEAK_SPOTS),
+                        ("tests/test_geometry_spherical.py", "tests/test_weak_spots_geometry.py",
+                         EDGES.format("duplicate_points_winner_is_the_references"))),
+    "camera": Target("pyfu_registry/geometry/camera.py",
+                     ("tests/test_geometry_camera.py", "tests/test_weak_spots_camera.py")),
+    "postprocess": Target("pyfu_registry/postprocess.py",
+                          ("tests/test_postprocess.py", "tests/test_weak_spots_metrics.py",
+                           EDGES.format("knn_empty_neighbour_pixels_do_not_vote"))),
+    "metrics": Target("pyfu_registry/metrics.py",
+                      ("tests/test_metrics.py", "tests/test_weak_spots_metrics.py",
+                       EDGES.format("confusion_matrix_refuses_ids_out_of_range_with_a_message"))),
+    "loader": Target("pyfu_registry/recipe/loader.py",
+                     ("tests/test_recipe_loading.py", "tests/test_weak_spots_recipes.py")),
+    "registry": Target("pyfu_registry/registry.py", ("tests/test_registry.py", "tests/test_weak_spots_recipes.py")),
+    "checkpoint": Target("pyfu_registry/train/checkpoint.py", TRAINING),
+    "freeze": Target("pyfu_registry/train/freeze.py", TRAINING),
+    "handover": Target("pyfu_registry/train/engine.py", TRAINING,
                        ("_source", "_hand_over", "_inherit", "_freeze", "_load_resume", "_skip_complete",
                         "_restore", "_epoch_loader", "_check_frozen", "ResumableSampler")),
-    "selection": Target("pyfu_registry/evaluate.py", ("tests/test_train_cli.py", *WEAK_SPOTS),
+    "selection": Target("pyfu_registry/evaluate.py", ("tests/test_train_cli.py", "tests/test_weak_spots_evaluation.py"),
                         ("projected_range", "point_in_crop", "predict_scans")),
 }
 
@@ -138,7 +145,12 @@ def copy_tree(destination: Path, revision: str | None = None) -> None:
 
 
 def expand_tests(patterns: tuple[str, ...], root: Path = REPO) -> list[str]:
-    return sorted({str(p.relative_to(root)) for pattern in patterns for p in root.glob(pattern)})
+    """Test files (globs allowed) and node ids (``file::test``) that exist under ``root``."""
+    found = set()
+    for pattern in patterns:
+        path, sep, node = pattern.partition("::")
+        found |= {str(p.relative_to(root)) + sep + node for p in root.glob(path)}
+    return sorted(found)
 
 
 def write_config(work: Path, target: Target, debug: bool) -> None:
