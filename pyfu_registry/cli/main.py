@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "eval_cmd",
     "predict_cmd",
     "demo_cmd",
+    "export_cmd",
 )
 
 EXIT_BAD_INPUT = 2

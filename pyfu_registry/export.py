@@ -1,0 +1,322 @@
+"""Export a recipe's model to ONNX with torch's own ``torch.export``-based exporter, then check
+the file against torch eager with onnxruntime.
+
+The whole model has inputs ``range_image`` (B x 5 x H x W), ``camera_image`` (B x 3 x Hc x Wc)
+and ``mapping`` (B x 3 x crop; see :mod:`pyfu_registry.geometry.resample`) and outputs
+``logits`` (fused, on the overlap crop), ``lidar_logits`` and ``camera_logits``; the lidar-only
+fallback (``use_camera=False``, or a recipe without a camera) has ``range_image`` in and
+``lidar_logits`` out. The batch dimension is dynamic; every other dimension is the recipe's.
+
+The file is written to a temporary name beside the target, checked, then renamed: a failed
+export or check leaves an existing file untouched. onnx, onnxscript and onnxruntime come from
+the ``export`` extra and are imported only here.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import warnings
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from .errors import PluginError, PyfuError
+from .graph.assemble import assemble
+from .graph.modules import PyFuModel
+from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
+from .recipe.schema import Recipe
+from .registry import Registry
+
+FULL_INPUTS = ("range_image", "camera_image", "mapping")
+FULL_OUTPUTS = ("logits", "lidar_logits", "camera_logits")
+LIDAR_INPUTS = ("range_image",)
+LIDAR_OUTPUTS = ("lidar_logits",)
+
+#: Largest absolute difference between onnxruntime and torch eager the check accepts by default.
+DEFAULT_TOLERANCE = 1e-4
+
+
+class ExportError(PyfuError):
+    """The model could not be exported, or the exported file disagrees with torch."""
+
+
+@dataclass(frozen=True)
+class TensorInfo:
+    """One graph input or output: name, shape (``"batch"`` for the dynamic dimension), dtype."""
+
+    name: str
+    shape: tuple[int | str, ...]
+    dtype: str
+
+    def to_payload(self) -> dict[str, Any]:
+        return {"name": self.name, "shape": list(self.shape), "dtype": self.dtype}
+
+
+@dataclass(frozen=True)
+class ExportReport:
+    """What an export wrote and how closely onnxruntime reproduced torch on a fresh input."""
+
+    file: str
+    inputs: tuple[TensorInfo, ...]
+    outputs: tuple[TensorInfo, ...]
+    max_abs_diff: float
+    opset: int
+    weights: str  # the checkpoint, or "random" (shape and deployment checks only)
+    check_batch: int
+
+    def to_payload(self) -> dict[str, Any]:
+        """The ``--json`` record."""
+        return {"file": self.file, "inputs": [t.to_payload() for t in self.inputs],
+                "outputs": [t.to_payload() for t in self.outputs], "max_abs_diff": self.max_abs_diff,
+                "opset": self.opset}
+
+
+class ExportGraph(nn.Module):
+    """The model as the ONNX graph sees it: positional tensors in, a tuple of tensors out."""
+
+    def __init__(self, model: PyFuModel, use_camera: bool) -> None:
+        super().__init__()
+        self.model = model
+        self.use_camera = use_camera
+
+    def forward(self, range_image: torch.Tensor, camera_image: torch.Tensor | None = None,
+                mapping: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
+        if not self.use_camera:
+            return (self.model(range_image).lidar_logits,)
+        out = self.model(range_image, camera_image, mapping)
+        return (out.logits, out.lidar_logits, out.camera_logits)
+
+
+def example_inputs(plan: GraphPlan, names: Sequence[str], batch: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """Random inputs of the recipe's sizes: normal images and a mapping with valid coordinates
+    in ``[-1, 1]`` where about 80% of the crop's pixels have a point."""
+    generator = torch.Generator().manual_seed(seed)
+    graph_input = plan.graph_input
+    tensors = {
+        "range_image": torch.randn(batch, graph_input.range_channels, *graph_input.range_hw, generator=generator),
+        "camera_image": torch.randn(batch, graph_input.camera_channels, *graph_input.camera_hw, generator=generator),
+    }
+    crop_hw = plan.crop.size
+    present = (torch.rand(batch, 1, *crop_hw, generator=generator) < 0.8).float()
+    coords = torch.rand(batch, 2, *crop_hw, generator=generator) * 2 - 1
+    tensors["mapping"] = torch.cat([coords * present, present], dim=1)
+    return {name: tensors[name] for name in names}
+
+
+def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None = None,
+               need_fusion: bool = True) -> tuple[GraphPlan, PyFuModel, str]:
+    """The recipe's model in eval mode with ``checkpoint`` loaded as ``pyfu eval`` loads it, or
+    random weights without one; the plan names the plugins, the label names the weights."""
+    plan = validate_recipe(recipe, registry)
+    if checkpoint is None:
+        return plan, assemble(plan).eval(), "random"
+    from .evaluate import load_trained_model  # the one loading path shared with eval and predict
+
+    loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan))
+    if need_fusion and loaded.model.fusion_network is not None and not loaded.fused_available:
+        raise ExportError(f"checkpoint {checkpoint} holds only {', '.join(loaded.modules)} (stage "
+                          f"{loaded.stage or '?'}): no trained fusion network to export; use --no-camera for the "
+                          f"lidar-only model, or a fusion-stage checkpoint")
+    return plan, loaded.model, str(checkpoint)
+
+
+def graph_names(model: PyFuModel, use_camera: bool) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Input and output names of the exported graph (lidar-only when the camera is not used)."""
+    if use_camera and model.camera_backbone is not None and model.fusion_network is not None:
+        return FULL_INPUTS, FULL_OUTPUTS
+    return LIDAR_INPUTS, LIDAR_OUTPUTS
+
+
+def export_onnx(
+    recipe: Recipe, out: str | Path, *, checkpoint: str | None = None, use_camera: bool = True, batch: int = 1,
+    opset: int | None = None, optimize: bool = True, tolerance: float = DEFAULT_TOLERANCE,
+    check_batch: int | None = None, registry: Registry | None = None,
+) -> ExportReport:
+    """Export ``recipe``'s model to ``out`` (ONNX, dynamic batch), traced at ``batch``, and check
+    it with onnxruntime at ``check_batch`` (default ``batch + 1``, so the dynamic batch is
+    exercised); raises :class:`ExportError` when the largest difference exceeds ``tolerance``."""
+    if batch < 1:
+        raise ExportError(f"batch must be positive, got {batch}")
+    target = Path(out)
+    if target.suffix != ".onnx":
+        raise ExportError(f"output file {target} must end in .onnx")
+    if not target.parent.is_dir():
+        raise ExportError(f"output folder {target.parent} does not exist")
+    onnxruntime = _import_onnxruntime()
+    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera)
+    input_names, output_names = graph_names(model, use_camera)
+    graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
+    inputs = example_inputs(plan, input_names, batch)
+    program = _export_program(graph, plan, inputs, output_names, opset, optimize)
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        program.save(str(tmp), external_data=False)
+        check_at = check_batch or batch + 1
+        diff = max_abs_difference(onnxruntime, tmp, graph, example_inputs(plan, input_names, check_at, seed=1))
+        if not diff <= tolerance:  # also refuses NaN
+            raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
+                              f"{tolerance:g}); the file was not written")
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return ExportReport(
+        file=str(target), inputs=_tensor_infos(input_names, inputs.values()),
+        outputs=_tensor_infos(output_names, _eager(graph, inputs)), max_abs_diff=diff,
+        opset=_opset(program), weights=weights, check_batch=check_at,
+    )
+
+
+# --------------------------------------------------------------------------- the exporter
+
+
+def _import_onnxruntime() -> Any:
+    try:
+        import onnx  # noqa: F401  (the exporter needs it)
+        import onnxruntime
+        import onnxscript  # noqa: F401
+    except ImportError as error:
+        raise ExportError(f"pyfu export needs onnx, onnxscript and onnxruntime ({error.name} is missing): "
+                          f"pip install -e '.[export]'") from None
+    return onnxruntime
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """The exporter's progress lines and warnings (training-mode, axis renaming) are noise here."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        yield
+
+
+def _torch_onnx_export(module: nn.Module, args: tuple[torch.Tensor, ...], input_names: Sequence[str] | None,
+                       output_names: Sequence[str] | None, opset: int | None, optimize: bool,
+                       dynamic_batch: bool) -> Any:
+    dynamic_shapes = None
+    if dynamic_batch and input_names:
+        batch = torch.export.Dim("batch", min=1)
+        dynamic_shapes = tuple({0: batch} for _ in args)
+    with _quiet(), torch.no_grad():
+        return torch.onnx.export(
+            module, args, dynamo=True, input_names=list(input_names or []) or None,
+            output_names=list(output_names or []) or None, dynamic_shapes=dynamic_shapes,
+            opset_version=opset, optimize=optimize, verbose=False, external_data=False,
+        )
+
+
+def _export_program(graph: ExportGraph, plan: GraphPlan, inputs: dict[str, torch.Tensor],
+                    output_names: Sequence[str], opset: int | None, optimize: bool) -> Any:
+    """The ONNX program; a failure is diagnosed to the plugin (or core module) and operation."""
+    args = tuple(inputs.values())
+    try:
+        return _torch_onnx_export(graph, args, list(inputs), output_names, opset, optimize, dynamic_batch=True)
+    except Exception as error:  # noqa: BLE001 - the exporter raises many kinds; all become one clear message
+        raise _diagnose(graph, plan, args, error) from None
+
+
+def plugin_modules(plan: GraphPlan, model: PyFuModel) -> list[tuple[str, ResolvedPlugin]]:
+    """Module paths inside the model of every plugin-built module, with the plugin behind it."""
+    found = [("lidar_backbone", plan.lidar)]
+    if plan.camera is not None and model.camera_backbone is not None:
+        found.append(("camera_backbone", plan.camera))
+    if model.fusion_network is not None:
+        if model.fusion_network.head is not None and plan.head is not None:
+            found.append(("fusion_network.head", plan.head))
+        found += [(f"fusion_network.pfb.fusion_modules.{k}.block", m.block) for k, m in enumerate(plan.levels)]
+        found += [(f"fusion_network.late_fusion.{k}.block", m.block) for k, m in enumerate(plan.late)]
+    return found
+
+
+def _diagnose(graph: ExportGraph, plan: GraphPlan, args: tuple[torch.Tensor, ...], error: Exception) -> PyfuError:
+    """Export every plugin module alone on the inputs it saw, to name the one that fails."""
+    model = graph.model
+    candidates = [(path, plugin) for path, plugin in plugin_modules(plan, model)
+                  if graph.use_camera or path == "lidar_backbone"]
+    seen: dict[str, tuple[Any, ...]] = {}
+
+    def recorder(path: str):
+        def record(_module: nn.Module, module_args: tuple[Any, ...]) -> None:
+            seen.setdefault(path, module_args)
+        return record
+
+    hooks = [model.get_submodule(path).register_forward_pre_hook(recorder(path)) for path, _ in candidates]
+    try:
+        with torch.no_grad():
+            graph(*args)
+    finally:
+        for hook in hooks:
+            hook.remove()
+    for path, plugin in candidates:
+        if path not in seen:
+            continue
+        try:
+            _torch_onnx_export(model.get_submodule(path), seen[path], None, None, None, False, dynamic_batch=False)
+        except Exception as plugin_error:  # noqa: BLE001
+            return PluginError(
+                f"{plugin.info.kind} plugin {plugin.info.qualified_name!r} ({plugin.path}) cannot be exported to "
+                f"ONNX: {failing_operation(plugin_error)}")
+    return ExportError(f"the PyFu model cannot be exported to ONNX (every plugin module exports alone; the "
+                       f"failure is in the core modules around them): {failing_operation(error)}")
+
+
+_OP_PATTERNS = (
+    re.compile(r"OpOverload\(op='([\w.]+)', overload='(\w+)'\)"),
+    re.compile(r"target=torch\.ops\.([\w]+\.[\w]+)\.(\w+)"),
+)
+
+
+def failing_operation(error: BaseException) -> str:
+    """The operation an export failure names (``aten.cummax.default``), else the root cause's
+    first line (for ``torch.export`` failures such as data-dependent control flow)."""
+    chain: list[BaseException] = []
+    current: BaseException | None = error
+    while current is not None and current not in chain:
+        chain.append(current)
+        current = current.__cause__ or current.__context__
+    text = "\n".join(str(e) for e in chain)
+    for pattern in _OP_PATTERNS:
+        match = pattern.search(text)
+        if match:
+            return f"no ONNX translation for operation {match.group(1)}.{match.group(2)}"
+    root = chain[-1]
+    lines = [line.strip() for line in str(root).splitlines() if line.strip()]
+    where = next((line for line in lines if line.startswith("Caused by:")), "")
+    first = lines[0] if lines else type(root).__name__
+    return f"{type(root).__name__}: {first}" + (f" ({where})" if where else "")
+
+
+# --------------------------------------------------------------------------- the check
+
+
+def _eager(graph: ExportGraph, inputs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, ...]:
+    with torch.no_grad():
+        return graph(*inputs.values())
+
+
+def max_abs_difference(onnxruntime: Any, file: Path, graph: ExportGraph, inputs: dict[str, torch.Tensor]) -> float:
+    """Largest absolute difference over all outputs between onnxruntime (CPU) and torch eager."""
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = torch.get_num_threads()
+    options.inter_op_num_threads = 1
+    session = onnxruntime.InferenceSession(str(file), options, providers=["CPUExecutionProvider"])
+    got = session.run(None, {name: tensor.numpy() for name, tensor in inputs.items()})
+    want = _eager(graph, inputs)
+    if len(got) != len(want):
+        raise ExportError(f"{file.name} has {len(got)} outputs, torch gives {len(want)}")
+    diffs = [float((torch.from_numpy(g) - w).abs().max()) if w.numel() else 0.0 for g, w in zip(got, want)]
+    return max(diffs)
+
+
+def _tensor_infos(names: Sequence[str], tensors: Any) -> tuple[TensorInfo, ...]:
+    return tuple(TensorInfo(n, ("batch", *t.shape[1:]), str(t.dtype).removeprefix("torch."))
+                 for n, t in zip(names, tensors))
+
+
+def _opset(program: Any) -> int:
+    """The default-domain opset of an exported program."""
+    return int(program.model.opset_imports.get("", 0))
