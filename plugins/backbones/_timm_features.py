@@ -20,6 +20,7 @@ allocated), cached per model and parameters.
 
 from __future__ import annotations
 
+import difflib
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -95,7 +96,7 @@ def _create(model: str, in_chans: int, out_indices: tuple[int, ...] | None) -> n
     """``timm.create_model(model, features_only=True, pretrained=False)``; errors name the model."""
     timm = _timm()
     if not timm.is_model(model):
-        close = timm.list_models(f"*{model}*")[:5]
+        close = difflib.get_close_matches(model, timm.list_models(), n=5, cutoff=0.75)
         hint = f"; similar names: {', '.join(close)}" if close else "; see timm.list_models()"
         raise SpecError(f"timm {timm.__version__} has no model {model!r}{hint}")
     kwargs: dict[str, Any] = {"pretrained": False, "features_only": True, "in_chans": in_chans}

@@ -23,7 +23,8 @@ class TimmCamera(TimmBackbone, CameraBackbone[TimmCameraParams]):
     name = "timm_camera"
     summary = "Any timm model (features_only) as camera encoder, two-way FPN, semantic head"
     Params = TimmCameraParams
-    conformance_params = {"model": "resnet18", "fpn_channels": 16, "head_channels": 8}
+    #: The smallest timm model of the three families the tests run (seconds on a CPU).
+    conformance_params = {"model": "mobilenetv3_small_050", "fpn_channels": 16, "head_channels": 8}
 
 
 @hookimpl

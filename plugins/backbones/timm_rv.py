@@ -30,7 +30,8 @@ class TimmRangeView(TimmBackbone, LidarBackbone[TimmRangeViewParams]):
     name = "timm_rv"
     summary = "Any timm model (features_only) on the range image, first two downsamplings horizontal-only"
     Params = TimmRangeViewParams
-    conformance_params = {"model": "resnet18", "fpn_channels": 16, "head_channels": 8}
+    #: The smallest timm model of the three families the tests run (seconds on a CPU).
+    conformance_params = {"model": "mobilenetv3_small_050", "fpn_channels": 16, "head_channels": 8}
     horizontal_octaves = 2
 
 
