@@ -27,6 +27,7 @@ COMMAND_MODULES = (
     "predict_cmd",
     "demo_cmd",
     "study_cmd",
+    "export_cmd",
 )
 
 EXIT_BAD_INPUT = 2
