@@ -72,10 +72,10 @@ def comparison_figure(scan: ScanPrediction, labels: Any, crop: Crop, out_path: P
 
 def write_comparisons(recipe: Any, checkpoint: str, out_dir: Path, *, count: int, batch_size: int = 4) -> list[Path]:
     """Comparison pictures of the first ``count`` validation scans of a fused checkpoint."""
-    from .inference import evaluation_loader, load_trained_model, predict_scans
     from .data.label_config import DATASET_LABEL_CONFIG, load_label_config
+    from .inference import evaluation_loader, load_trained_model, predict_scans
+    from .train.data_feed import DataSource
     from .train.distributed import resolve_device
-    from .train.engine import DataSource
 
     device = resolve_device(recipe.train.device)
     loaded = load_trained_model(recipe, checkpoint, device)
