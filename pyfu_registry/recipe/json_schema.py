@@ -9,6 +9,10 @@ from typing import Any
 from ..registry import Registry, get_registry
 from .schema import Recipe
 
+MERGE_RULE = ("extends / --set: mappings merge key by key; a list (model.fusion.levels, train.stages, ...) or any "
+              "other value replaces the base's whole, it is never merged item by item; a plugin reference naming "
+              "another plugin replaces the base's reference (and its params).")
+
 # (definition, property) -> plugin kind of the reference found there
 _REFERENCE_SITES = {
     ("ModelConfig", "lidar_backbone"): "lidar_backbone",
@@ -47,4 +51,9 @@ def recipe_json_schema(registry: Registry | None = None) -> dict[str, Any]:
         ref_holder["$ref"] = f"#/$defs/{kind_def}"
         site.pop("default", None) if "default" in site and site["default"] is not None else None
     schema["title"] = "PyFu registry recipe"
+    schema["description"] = f"{schema.get('description', '')} {MERGE_RULE}".strip()
+    schema["properties"]["extends"] = {
+        "anyOf": [{"type": "string"}, {"type": "array", "items": {"type": "string"}}],
+        "description": f"Base recipe file(s), relative to this file, merged in order before it. {MERGE_RULE}",
+    }
     return schema

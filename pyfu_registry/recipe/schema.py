@@ -63,7 +63,11 @@ class LevelConfig(Section):
 
 
 class FusionConfig(Section):
-    """The Pyramid Fusion Backbone: one fusion module per level, then two-way aggregation."""
+    """The Pyramid Fusion Backbone: one fusion module per level, then two-way aggregation.
+
+    ``levels`` replaces a base recipe's list whole (lists are never merged by ``extends``):
+    a recipe that gives one level gets a one-level PFB.
+    """
 
     channels: int = Field(128, ge=1)
     levels: list[LevelConfig]
