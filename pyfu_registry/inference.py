@@ -18,7 +18,8 @@ from .errors import PyfuError
 from .recipe.schema import Recipe
 from .specs import Crop
 from .train.checkpoint import check_finite, load_checkpoint, load_model_state
-from .train.engine import DataSource, default_model_factory
+from .train.data_feed import DataSource
+from .train.engine import default_model_factory
 from .train.precision import PRECISIONS, Precision, parse_precision
 from .train.workers import original_errors
 
@@ -97,7 +98,7 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
         if max_batches is not None and index >= max_batches:
             break
         tensors = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-        with PRECISIONS[precision].autocast(device):
+        with precision.autocast(device):
             if fuse and "camera_image" in tensors:
                 out = model(tensors["range_image"], tensors["camera_image"], tensors["mapping"])
             else:
