@@ -138,3 +138,22 @@ def test_recipe_show_allow_invalid_prints_the_merge_then_the_problems(capsys, tm
     assert merged["model"]["fusion"]["levels"] == [{"grid_stride": [0, 4]}]  # lists replace, never merge
     assert merged["model"]["lidar_backbone"]["name"]  # the base's values are there
     assert "model.fusion.levels[0].grid_stride[0]" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(("override", "words"), [
+    ("modle.num_classes=3", "modle: unknown key (not part of the recipe schema); did you mean 'model'?"),
+    ("model.fusion.chanels=3", "model.fusion.chanels: unknown key (not part of the recipe schema); did you mean "
+                               "'channels'?"),
+    ("model.head.params.chanels=3", "model.head.params.chanels: unknown option of plugin "
+                                    "pyfu-registry:pyramid_fusion; did you mean 'channels'?"),
+])
+def test_unknown_keys_and_options_get_a_suggestion(capsys, override: str, words: str) -> None:
+    assert words in validate(capsys, "recipe", "validate", DEMO, "--set", override)
+
+
+def test_every_message_names_the_recipe_by_its_file_first(capsys, tmp_path: Path) -> None:
+    named = tmp_path / "mine.yaml"
+    named.write_text(yaml.safe_dump({"extends": DEMO, "name": "my_run"}))
+    for override in ("model.head.name=nope", "model.num_classes=x"):  # validation, then schema
+        err = validate(capsys, "recipe", "validate", str(named), "--set", override)
+        assert err.startswith(f"pyfu: error: recipe {named} (my_run) is invalid")

@@ -115,9 +115,11 @@ class _Validator:
         try:
             params = info.plugin.parse_params(ref.params)
         except ValidationError as error:
-            for p in problems_from_validation(error, prefix=(*path.split("."), "params")):
-                message = p.message.replace("unknown key (not part of the recipe schema)", "unknown option")
-                self.problem(p.path, f"{message} of plugin {info.qualified_name}",
+            for p in problems_from_validation(error, prefix=(*path.split("."), "params"), model=info.plugin.Params):
+                message, _, suggestion = p.message.partition("; did you mean ")
+                message = message.replace("unknown key (not part of the recipe schema)", "unknown option")
+                suggestion = f"; did you mean {suggestion}" if suggestion else ""
+                self.problem(p.path, f"{message} of plugin {info.qualified_name}{suggestion}",
                              f"see `pyfu plugins show {self.registry_name(info)}` for its options")
             return None
         return ResolvedPlugin(path, info, params)
@@ -235,7 +237,7 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
                                                    "late-fusion modules work on the finest PFB level's grid",
                   "remove model.late_fusion.grid_stride, or set model.fusion.levels[0].grid_stride")
     if v.problems or plan is None:
-        raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.name)
+        raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.label)
     plan.nodes = graph_nodes(plan)
     return plan
 

@@ -8,15 +8,16 @@ itself; mappings merge key by key, any other value (lists included) replaces.
 from __future__ import annotations
 
 import copy
+import difflib
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import yaml
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from ..errors import Problem, RecipeError
 from .paths import format_path, parse_path
-from .schema import Recipe
+from .schema import Recipe, recipe_label
 
 
 #: Recipes are small: a larger file is refused before it is read (a 30 MB one took 17 s and 1.2 GB).
@@ -184,14 +185,42 @@ def _not_a_mapping(node: Any, parts: list[str | int], depth: int) -> Problem:
                           f"{part!r} inside it")
 
 
-def problems_from_validation(error: ValidationError, prefix: tuple[str | int, ...] = ()) -> list[Problem]:
-    """pydantic errors as recipe problems with dotted paths."""
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The pydantic model an annotation holds (``X``, ``X | None``, ``list[X]``), if any."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _keys_at(model: type[BaseModel] | None, loc: tuple[str | int, ...]) -> list[str]:
+    """The keys the schema allows at ``loc`` below ``model`` (empty where it cannot tell)."""
+    for part in loc:
+        if model is None:
+            return []
+        if isinstance(part, int):
+            continue
+        field = model.model_fields.get(part)
+        model = _model_in(field.annotation) if field is not None else None
+    return list(model.model_fields) if model is not None else []
+
+
+def problems_from_validation(error: ValidationError, prefix: tuple[str | int, ...] = (),
+                             model: type[BaseModel] | None = Recipe) -> list[Problem]:
+    """pydantic errors as recipe problems with dotted paths; an unknown key of ``model`` (the
+    model the error's locations start at) gets the closest allowed key as a suggestion."""
     problems = []
     for item in error.errors():
         loc = tuple(p for p in item["loc"] if not (isinstance(p, str) and p.startswith("function-")))
         message = item["msg"]
         if item["type"] == "extra_forbidden":
             message = "unknown key (not part of the recipe schema)"
+            close = difflib.get_close_matches(str(loc[-1]), _keys_at(model, loc[:-1]), 1, 0.6) if loc else []
+            if close:
+                message += f"; did you mean {close[0]!r}?"
         elif "input" in item and item["type"] not in ("missing",) and not isinstance(item["input"], (dict, list)):
             message = f"{message} (got {item['input']!r})"
         problems.append(Problem(format_path((*prefix, *loc)), message))
@@ -213,9 +242,11 @@ def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -
     """Load and schema-check a recipe; raises :class:`RecipeError` naming every bad path."""
     data = load_recipe_data(path, overrides)
     try:
-        return Recipe.model_validate(data)
+        recipe = Recipe.model_validate(data)
     except ValidationError as error:
-        raise RecipeError(problems_from_validation(error), str(path)) from None
+        raise RecipeError(problems_from_validation(error), recipe_label(path, data.get("name"))) from None
+    recipe._source_path = str(path)
+    return recipe
 
 
 def dump_recipe(recipe: Recipe) -> str:

@@ -6,9 +6,10 @@ pydantic model, so errors name the recipe path (``model.fusion.levels[1].block.p
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, PositiveInt, field_validator
+from pydantic import Field, PositiveInt, PrivateAttr, field_validator
 
 from ..data.config import DataConfig
 from ..train.config import TrainConfig
@@ -120,3 +121,18 @@ class Recipe(Section):
     data: DataConfig = DataConfig()
     model: ModelConfig
     train: TrainConfig = TrainConfig()
+    #: The file the recipe was loaded from ("" when built in code): messages name it first.
+    _source_path: str = PrivateAttr("")
+
+    @property
+    def label(self) -> str:
+        """How messages name the recipe: its file, then its ``name``."""
+        return recipe_label(self._source_path, self.name)
+
+
+def recipe_label(path: str | object, name: object = None) -> str:
+    """A recipe as every message names it: ``path (name)``, or whichever of the two is known."""
+    path, name = str(path or ""), str(name or "")
+    if path and name and Path(path).stem != name:
+        return f"{path} ({name})"
+    return path or name
