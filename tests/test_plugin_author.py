@@ -31,3 +31,11 @@ def test_params_come_from_the_generic_argument_unless_set() -> None:
     assert ExplicitGate.Params is PluginParams
     report = run_checks(Gate, checks=["params_schema", "static_spec", "output_shapes"])
     assert report.passed, str(report)
+
+
+def test_plugins_show_prints_the_bounds_of_each_parameter(capsys) -> None:
+    from pyfu_registry.cli.main import main
+
+    assert main(["plugins", "show", "irb"]) == 0
+    rows = {line.split()[0]: line for line in capsys.readouterr().out.splitlines() if line.strip()}
+    assert "bounds" in rows["name"] and ">= 1" in rows["repeats"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 from ..interfaces import KINDS
 from ..registry import DISABLE_ENV, PluginInfo, get_registry
@@ -53,14 +54,30 @@ def _list(args: argparse.Namespace) -> int:
     return 0
 
 
-def parameter_rows(info: PluginInfo) -> list[tuple[str, str, str, str]]:
-    """One row per parameter: name, type, default, description."""
+#: How a pydantic constraint reads in the bounds column.
+BOUND_SYMBOLS = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<", "min_length": "min length", "max_length": "max length",
+                 "multiple_of": "multiple of"}
+
+
+def parameter_bounds(field: Any) -> str:
+    """A field's constraints (``>= 1, < 10``) from its metadata, empty when it has none."""
+    bounds = []
+    for constraint in field.metadata:
+        for attribute, symbol in BOUND_SYMBOLS.items():
+            value = getattr(constraint, attribute, None)
+            if value is not None:
+                bounds.append(f"{symbol} {value}")
+    return ", ".join(bounds)
+
+
+def parameter_rows(info: PluginInfo) -> list[tuple[str, str, str, str, str]]:
+    """One row per parameter: name, type, default, bounds, description."""
     rows = []
     for name, field in info.plugin.Params.model_fields.items():
         annotation = (field.annotation.__name__ if isinstance(field.annotation, type)
                       else str(field.annotation).replace("typing.", ""))
         default = "required" if field.is_required() else repr(field.get_default(call_default_factory=True))
-        rows.append((name, annotation, default, field.description or ""))
+        rows.append((name, annotation, default, parameter_bounds(field), field.description or ""))
     return rows
 
 
@@ -74,7 +91,7 @@ def _show(args: argparse.Namespace) -> int:
     rows = parameter_rows(info)
     print("\nparameters:" if rows else "\nparameters: none")
     if rows:
-        print(format_table(("name", "type", "default", "description"), rows))
+        print(format_table(("name", "type", "default", "bounds", "description"), rows))
     return 0
 
 
