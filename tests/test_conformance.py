@@ -436,5 +436,8 @@ def test_pytest_conformance_reports_broken_entry_points(example_plugins_site: In
     monkeypatch.setenv("PYTHONPATH", str(conflicting_plugins_site.site))
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-q",
                                            "--pyfu-conformance=pyfu-conflicting-plugins")
-    result.assert_outcomes(passed=9, failed=2)  # its irb conforms; broken and future_lidar do not load
+    # its irb conforms but is shadowed by the built-in irb (issue 8: the kit reports the name conflict);
+    # broken and future_lidar do not load
+    result.assert_outcomes(passed=9, failed=3)
     result.stdout.fnmatch_lines(["*pyfu_missing_dependency*", "*targets plugin API version 99*"], consecutive=False)
+    result.stdout.fnmatch_lines(["*shadowed by the built-in pyfu-registry:irb*"], consecutive=False)
