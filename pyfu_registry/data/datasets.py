@@ -312,14 +312,14 @@ def _usable(frame: _Frame) -> _Frame:
     points = frame.points.copy()
     points[bad] = 0.0
     labels = np.where(bad, 0, frame.labels)
-    view = frame.camera_view
-    if view is not None:
+    original_view = frame.camera_view
+    view_of_usable = None
+    if original_view is not None:
         def view_of_usable(indices: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-            uv, in_view = view(indices)
+            uv, in_view = original_view(indices)
             hidden = bad if indices is None else bad[indices]
             return np.where(hidden[:, None], np.nan, uv), in_view & ~hidden
-        view = view_of_usable
-    return replace(frame, points=points, labels=labels, camera_view=view)
+    return replace(frame, points=points, labels=labels, camera_view=view_of_usable)
 
 
 class FusionDataset(Dataset):
