@@ -18,6 +18,7 @@ ROWS = {
     "semantic_kitti_late_fusion": ("late_fusion", "efficientps", None, None),
     "semantic_kitti_pfb_brb_bb": ("pfb", "efficientps", "brb_bb", "lidar_semantic"),
     "semantic_kitti_pfb_pfh_brb_bb": ("pfb_pfh", "efficientps", "brb_bb", "pyramid_fusion"),
+    "semantic_kitti_camera": ("pfb_pfh", "efficientps", "brb_bb", "pyramid_fusion"),  # shared camera stage
     "semantic_kitti_pfb_irb1": ("pfb", "efficientps", "irb", "lidar_semantic"),
     "semantic_kitti_pfb_irb2": ("pfb", "efficientps", "irb", "lidar_semantic"),
     "semantic_kitti_pfb_pfh_irb2": ("pfb_pfh", "efficientps", "irb", "pyramid_fusion"),
@@ -65,6 +66,10 @@ def test_fusion_block_parameters_per_row() -> None:
     assert lf.fusion is None and lf.head is None and lf.late_fusion is not None
 
 
+def _stages(name: str) -> dict:
+    return {s.name: s for s in load_recipe(PAPER / f"{name}.yaml").train.stages}
+
+
 def test_semantic_kitti_geometry_and_stages() -> None:
     recipe = load_recipe(PAPER / "semantic_kitti_pfb_pfh_brb_bb.yaml")
     data = recipe.data
@@ -74,16 +79,22 @@ def test_semantic_kitti_geometry_and_stages() -> None:
     crop = data.overlap.crop()
     assert (crop.height, crop.width) == (45, 485) and crop.left == (2048 - 485) // 2 and crop.top == 0
     assert recipe.model.num_classes == 20
-    stages = {s.name: s for s in recipe.train.stages}
-    assert list(stages) == ["lidar", "camera", "fusion"]
-    lidar, camera, fusion = stages["lidar"], stages["camera"], stages["fusion"]
+    # The table in order: lidar-only row -> shared camera stage -> each fusion row's fusion stage.
+    lidar, camera = _stages("semantic_kitti_lidar_only")["lidar"], _stages("semantic_kitti_camera")["camera"]
+    assert list(_stages("semantic_kitti_pfb_pfh_brb_bb")) == ["fusion"]
+    fusion = _stages("semantic_kitti_pfb_pfh_brb_bb")["fusion"]
     assert (lidar.batch_size, lidar.optimizer.name, lidar.optimizer.lr, lidar.crop) == (16, "sgd", 0.07, (64, 1024))
     assert (camera.batch_size, camera.optimizer.lr, camera.crop, camera.blur, camera.rotation_deg) == (
         4, 0.0007, (300, 600), 0.5, 5.0)
+    assert camera.init_from == "runs/paper/semantic_kitti_lidar_only/lidar"
     assert (fusion.batch_size, fusion.optimizer.lr, fusion.crop, fusion.flip) == (16, 0.07, None, 0.5)
-    assert all(s.optimizer.weight_decay == 1e-4 for s in recipe.train.stages)
-    psp = {s.name: s for s in load_recipe(PAPER / "semantic_kitti_pfb_pfh_pspnet.yaml").train.stages}
-    assert psp["camera"].optimizer.lr == 0.0001
+    for row in ROWS:
+        if row.startswith("semantic_kitti") and ROWS[row][1] == "efficientps" and row != "semantic_kitti_camera":
+            assert _stages(row)["fusion"].init_from == "runs/paper/semantic_kitti_camera/camera", row
+    assert all(s.optimizer.weight_decay == 1e-4 for s in (lidar, camera, fusion))
+    psp = _stages("semantic_kitti_pfb_pfh_pspnet")
+    assert list(psp) == ["camera", "fusion"] and psp["camera"].optimizer.lr == 0.0001
+    assert psp["camera"].init_from == "runs/paper/semantic_kitti_lidar_only/lidar" and psp["fusion"].init_from is None
 
 
 def test_pandaset_geometry_and_stages() -> None:
@@ -93,15 +104,20 @@ def test_pandaset_geometry_and_stages() -> None:
     assert (data.range_image.height, data.range_image.fov_up_deg, data.range_image.fov_down_deg) == (64, 15.0, -25.0)
     crop = data.overlap.crop()
     assert (crop.height, crop.width) == (61, 266) and crop.fits((data.range_image.height, data.range_image.width))
+    assert len(data.train_sequences) == 65 and len(data.valid_sequences) == 11
+    assert not set(data.train_sequences) & set(data.valid_sequences)
+    lidar = _stages("pandaset_lidar_only")["lidar"]
+    assert (lidar.optimizer.name, lidar.optimizer.lr) == ("adam", 0.001)
     stages = {s.name: s for s in recipe.train.stages}
-    assert list(stages) == ["lidar", "fusion"]  # no camera labels on PandaSet
-    assert (stages["lidar"].optimizer.name, stages["lidar"].optimizer.lr) == ("adam", 0.001)
+    assert list(stages) == ["fusion"]  # no camera labels on PandaSet; the lidar stage is the lidar-only row's
     fusion = stages["fusion"]
     assert (fusion.batch_size, fusion.optimizer.name, fusion.optimizer.lr) == (8, "adam", 0.001)
     assert fusion.train_camera and fusion.camera_lr == 0.0001
+    assert fusion.init_from == "runs/paper/pandaset_lidar_only/lidar"
     psp = load_recipe(PAPER / "pandaset_pfb_pfh_pspnet.yaml")
     assert psp.model.camera_backbone.params["extra_downsample"] is True
     assert {s.name: s for s in psp.train.stages}["fusion"].camera_lr == 0.001
+    assert {s.name: s for s in psp.train.stages}["fusion"].init_from == "runs/paper/pandaset_lidar_only/lidar"
     down = load_recipe(PAPER / "pandaset_pfb_pfh_efficientps_downsample.yaml")
     assert down.model.camera_backbone.params == {"extra_downsample": True}
     assert load_recipe(PAPER / "pandaset_pfb_pfh_efficientps.yaml").model.camera_backbone.params == {}
