@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "eval_cmd",
     "predict_cmd",
     "demo_cmd",
+    "study_cmd",
     "export_cmd",
 )
 

@@ -11,8 +11,9 @@ from dataclasses import dataclass, field
 
 from pydantic import ValidationError
 
+from ..contracts import spec_breaches
 from ..data.config import DATASET_NUM_CLASSES
-from ..errors import PluginError, Problem, RecipeError, SpecError
+from ..errors import PluginError, Problem, PyfuError, RecipeError, SpecError
 from ..interfaces import KINDS, PluginParams
 from ..recipe.loader import problems_from_validation
 from ..recipe.schema import LateFusionConfig, PluginRef, Recipe
@@ -117,19 +118,32 @@ class _Validator:
             for p in problems_from_validation(error, prefix=(*path.split("."), "params")):
                 message = p.message.replace("unknown key (not part of the recipe schema)", "unknown option")
                 self.problem(p.path, f"{message} of plugin {info.qualified_name}",
-                             f"see `pyfu plugins show {info.name}` for its options")
+                             f"see `pyfu plugins show {self.registry_name(info)}` for its options")
             return None
         return ResolvedPlugin(path, info, params)
 
-    def spec(self, resolved: ResolvedPlugin, input_spec: object) -> object | None:
+    def registry_name(self, info: PluginInfo) -> str:
+        """The shortest name that means ``info``: bare, unless another plugin owns the bare name."""
         try:
-            return resolved.info.plugin.output_spec(resolved.params, input_spec)  # type: ignore[attr-defined]
+            return info.name if self.registry.get(info.kind, info.name) is info else info.qualified_name
+        except PluginError:  # the bare name is taken twice
+            return info.qualified_name
+
+    def spec(self, resolved: ResolvedPlugin, input_spec: object) -> object | None:
+        """The plugin's declared output spec, or None (with problems) when it refuses or breaks its kind's promise."""
+        info = resolved.info
+        try:
+            spec = info.plugin.output_spec(resolved.params, input_spec)  # type: ignore[attr-defined]
         except SpecError as error:
-            self.problem(resolved.path, f"{resolved.info.qualified_name} refuses its input {input_spec}: {error}")
+            self.problem(resolved.path, f"{info.qualified_name} refuses its input {input_spec}: {error}")
+            return None
         except Exception as error:  # noqa: BLE001 - a plugin's static side must not crash validation
-            self.problem(resolved.path, f"{resolved.info.qualified_name}.output_spec raised "
-                                        f"{type(error).__name__}: {error}")
-        return None
+            self.problem(resolved.path, f"{info.qualified_name}.output_spec raised {type(error).__name__}: {error}")
+            return None
+        breaches = spec_breaches(info.kind, spec, input_spec)  # type: ignore[arg-type]
+        for breach in breaches:
+            self.problem(resolved.path, f"{info.qualified_name} declares an output its kind does not allow: {breach}")
+        return None if breaches else spec
 
 
 def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, primary_on_grid: bool,
@@ -140,13 +154,7 @@ def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, pr
     if block is None:
         return None
     block_input = FusionBlockInput(FeatureSpec(primary.channels + channels, grid), channels)
-    out = v.spec(block, block_input)
-    if out is None:
-        return None
-    expected = FeatureSpec(channels, grid)
-    if out != expected:
-        v.problem(block_path, f"fusion block {block.info.qualified_name} promises {out} for input "
-                              f"{block_input.features}, but the fusion module needs {expected}")
+    if v.spec(block, block_input) is None:
         return None
     return FusionModulePlan(name, path, primary, primary_on_grid, secondary, secondary_is_camera, channels, grid,
                             block, block_input)
@@ -194,9 +202,6 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     lidar = v.resolve("lidar_backbone", model.lidar_backbone, "model.lidar_backbone")
     lidar_input = BackboneInput(graph_input.range_channels, model.num_classes)
     lidar_spec = v.spec(lidar, lidar_input) if lidar else None
-    if isinstance(lidar_spec, BackboneSpec) and lidar_spec.logits.channels != model.num_classes:
-        v.problem("model.lidar_backbone", f"{lidar.info.qualified_name} promises logits with {lidar_spec.logits.channels} "
-                                          f"classes, model.num_classes is {model.num_classes}")
 
     camera = camera_input = camera_spec = None
     if model.camera_backbone is not None:
@@ -223,6 +228,12 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     if plan is None or plan.camera_spec is None:
         _resolve_remaining(v, recipe)
     _check_stages(v, recipe)
+    _check_backbone_classes(v, recipe)
+    _check_train(v, recipe)
+    if model.late_fusion is not None and model.late_fusion.grid_stride is not None and model.fusion is not None:
+        v.problem("model.late_fusion.grid_stride", "is used only for late fusion alone: with model.fusion the "
+                                                   "late-fusion modules work on the finest PFB level's grid",
+                  "remove model.late_fusion.grid_stride, or set model.fusion.levels[0].grid_stride")
     if v.problems or plan is None:
         raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.name)
     plan.nodes = graph_nodes(plan)
@@ -264,10 +275,6 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
         head_spec = v.spec(head, plan.head_input)
         if not isinstance(head_spec, HeadSpec):
             return
-        if head_spec.features.stride != grids[0]:
-            v.problem("model.head", f"{head.info.qualified_name} promises features {head_spec.features} but the finest "
-                                    f"fused level is at stride {list(grids[0])}")
-            return
         plan.head_spec = head_spec
         features, finest = head_spec.features, grids[0]
         if not head_spec.late_fusion:
@@ -284,6 +291,11 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
     assert features is not None and finest is not None
     first = _fusion_module(v, "late_fusion.camera", "model.late_fusion", features, model.fusion is not None,
                            camera_spec.final, True, channels, finest, late.block, "model.late_fusion.block")
+    if model.fusion is None:  # LF baseline (paper Table I): one module, lidar final + camera final
+        if first:
+            plan.late = [first]
+            plan.classifier_input = FeatureSpec(channels, finest)
+        return
     second = _fusion_module(v, "late_fusion.lidar", "model.late_fusion", FeatureSpec(channels, finest), True,
                             lidar_spec.final, False, channels, finest, late.block, "model.late_fusion.block")
     if first and second:
@@ -311,6 +323,50 @@ def _check_stages(v: _Validator, recipe: Recipe) -> None:
             v.problem(path, "a camera stage needs model.camera_backbone")
         if stage.name == "fusion" and model.fusion is None and model.late_fusion is None:
             v.problem(path, "a fusion stage needs model.fusion or model.late_fusion (this recipe is lidar-only)")
+
+
+def _camera_label_classes(v: _Validator, recipe: Recipe) -> int | None:
+    """Classes of the camera labels the camera stage trains on (KITTI semantic or the data set's own)."""
+    from ..data.label_config import load_label_config  # only recipes with a camera stage need it
+
+    data = recipe.data
+    name, path = ("cityscapes", "data.camera_root") if data.camera_root else \
+        (data.label_config or data.dataset, "data.label_config" if data.label_config else "data.dataset")
+    try:
+        return load_label_config(name).num_classes
+    except PyfuError as error:
+        v.problem(path, f"the camera stage's label set cannot be read: {error}")
+        return None
+
+
+def _check_backbone_classes(v: _Validator, recipe: Recipe) -> None:
+    """A backbone's own ``num_classes`` must be the label set its stage trains on: the point labels
+    (``model.num_classes``) for the lidar, the camera labels for a camera stage."""
+    model = recipe.model
+    lidar_classes = model.lidar_backbone.num_classes
+    if lidar_classes is not None and lidar_classes != model.num_classes:
+        v.problem("model.lidar_backbone.num_classes", f"{lidar_classes} classes, but the lidar backbone trains on the "
+                                                      f"point labels' {model.num_classes} (model.num_classes)",
+                  "remove it (the lidar backbone always uses model.num_classes) or make the two equal")
+    camera = model.camera_backbone
+    if camera is None or not any(stage.name == "camera" for stage in recipe.train.stages):
+        return
+    expected = _camera_label_classes(v, recipe)
+    given = camera.num_classes or model.num_classes
+    if expected is not None and given != expected:
+        source = "data.camera_root (KITTI semantic)" if recipe.data.camera_root else f"data set {recipe.data.dataset!r}"
+        where = "model.camera_backbone.num_classes" if camera.num_classes else "model.num_classes"
+        v.problem(where, f"the camera backbone would predict {given} classes, but the camera stage trains on the "
+                         f"camera labels of {source}, which have {expected} (ignore class included)",
+                  f"set model.camera_backbone.num_classes: {expected}")
+
+
+def _check_train(v: _Validator, recipe: Recipe) -> None:
+    """Training settings that cannot work together, found before any stage starts."""
+    train = recipe.train
+    if train.precision == "fp16" and train.device.split(":")[0] == "cpu":
+        v.problem("train.precision", "fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu",
+                  "use bf16 or fp32 on the CPU")
 
 
 def graph_nodes(plan: GraphPlan) -> list[Node]:
