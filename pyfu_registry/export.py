@@ -116,7 +116,7 @@ def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None
     plan = validate_recipe(recipe, registry)
     if checkpoint is None:
         return plan, assemble(plan).eval(), "random"
-    from .evaluate import load_trained_model  # the one loading path shared with eval and predict
+    from .inference import load_trained_model  # the one loading path shared with eval and predict
 
     loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan))
     if need_fusion and loaded.model.fusion_network is not None and not loaded.fused_available:

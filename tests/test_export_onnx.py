@@ -1,9 +1,15 @@
 """``pyfu export``: every demo recipe exports to ONNX at toy size and onnxruntime agrees with
-torch; the batch dimension is dynamic; the lidar-only fallback; checkpoints; bad input is exit 2."""
+torch; the batch dimension is dynamic; the lidar-only fallback; checkpoints; bad input is exit 2.
+
+torch's exporter costs about a minute of CPU per full demo model (it grows with the number of
+graph nodes, not with tensor sizes), so the default run exports demo_cpu (PFB + PFH, the
+dynamic-batch check) and the lidar-only models; ``PYFU_EXPORT_ALL=1`` exports every recipe.
+"""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -18,7 +24,7 @@ from pyfu_registry.interfaces import BackboneFeatures
 from pyfu_registry.recipe import load_recipe
 from pyfu_registry.registry import Registry, Source
 from pyfu_plugins.backbones.small_rv import SmallRangeView
-from train_fixtures import REPO, tiny_root, trained_run  # noqa: F401  (session fixtures)
+from train_fixtures import REPO
 
 onnxruntime = pytest.importorskip("onnxruntime")
 
@@ -69,7 +75,14 @@ def test_demo_export_runs_at_another_batch_and_matches_torch(demo_export) -> Non
         assert float((torch.from_numpy(g) - w).abs().max()) <= 1e-4
 
 
-@pytest.mark.parametrize("name", [n for n in RECIPES if n != "demo_cpu.yaml"])
+EXPORT_ALL = os.environ.get("PYFU_EXPORT_ALL") == "1"
+#: Recipes exported in the default run (demo_cpu by the fixture above).
+DEFAULT_EXPORTS = {"demo_lidar_only.yaml"}
+
+
+@pytest.mark.parametrize("name", [
+    n if EXPORT_ALL or n in DEFAULT_EXPORTS else pytest.param(n, marks=pytest.mark.skip(reason="PYFU_EXPORT_ALL=1"))
+    for n in RECIPES if n != "demo_cpu.yaml"])
 def test_every_demo_recipe_exports(name: str, tmp_path) -> None:
     recipe = _recipe(name)
     report = export_onnx(recipe, tmp_path / "model.onnx", optimize=False)

@@ -15,7 +15,7 @@ from pyfu_registry.graph import validate_recipe
 from pyfu_registry.recipe import load_recipe
 from pyfu_registry.registry import get_registry
 from pyfu_registry.specs import BackboneInput
-from train_fixtures import REPO, CROP, tiny_root  # noqa: F401  (session fixture)
+from train_fixtures import CROP, REPO
 
 timm = pytest.importorskip("timm")
 
