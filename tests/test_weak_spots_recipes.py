@@ -1,5 +1,5 @@
 """Recipe and registry edge cases the mutation experiment found untested: ``extends`` with two
-bases, and plugin lookup when a name is claimed twice."""
+bases, ``--set`` refusals and the nodes it creates, and plugin lookup when a name is claimed twice."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pyfu_registry.errors import PluginError
+from pyfu_registry.errors import PluginError, RecipeError
 from pyfu_registry.interfaces import Head, PluginParams
 from pyfu_registry.recipe import load_recipe
-from pyfu_registry.recipe.loader import load_recipe_data
+from pyfu_registry.recipe.loader import apply_override, load_recipe_data
 from pyfu_registry.specs import HeadSpec
 from test_registry import Conv1x1, plugin_module, registry_with, source
 
@@ -75,3 +75,49 @@ def test_lookup_of_a_name_two_kinds_share_raises_until_the_kind_is_given() -> No
     assert registry.lookup("conv1x1", "fusion_block").distribution == "dist-a"
     with pytest.raises(PluginError, match="no plugin named 'conv1x3'"):
         registry.lookup("conv1x3")
+
+
+# -- --set overrides: every refusal names its path -----------------------------------------------
+
+def _data() -> dict:
+    return {"train": {"stages": [{"name": "lidar"}, {"name": "camera"}], "seed": 0}, "model": {"head": None}}
+
+
+@pytest.mark.parametrize("assignment, path, message", [
+    ("train.stages[2].name=x", "train.stages[2]", "no list item 2 to override"),
+    ("train.stages[2]=x", "train.stages[2]", "no list item 2 to override"),
+    ("train.seed[0]=1", "train.seed[0]", "no list item 0 to override"),
+    ("train.seed.value=1", "train.seed", "is not a mapping; cannot override inside it"),
+    ("train.seed.deeper.value=1", "train.seed", "is not a mapping; cannot override inside it"),
+    ("train.stages.name=x", "train.stages", "is not a mapping; cannot override inside it"),
+    ("no_equals_sign", "--set", "is not of the form key.path=value"),
+    ("=3", "--set", "is not of the form key.path=value"),
+])
+def test_override_refusals_name_the_path(assignment, path, message):
+    with pytest.raises(RecipeError) as error:
+        apply_override(_data(), assignment)
+    problem = error.value.problems[0]
+    assert problem.path == path and message in problem.message
+
+
+def test_overrides_set_list_items_and_create_missing_nodes():
+    data = _data()
+    apply_override(data, "train.stages[1].name=fusion")
+    apply_override(data, "train.stages[0]={name: lidar, iterations: 3}")
+    apply_override(data, "model.head.params.channels=8")  # a null node becomes a mapping
+    apply_override(data, "data.extra.list_of_things=[1, 2]")
+    apply_override(data, "train.seed=")  # an empty value is null
+    assert data["train"]["stages"] == [{"name": "lidar", "iterations": 3}, {"name": "fusion"}]
+    assert data["model"]["head"] == {"params": {"channels": 8}}
+    assert data["data"] == {"extra": {"list_of_things": [1, 2]}}
+    assert data["train"]["seed"] is None
+    with pytest.raises(RecipeError) as error:  # a missing node followed by an index is a new, empty list
+        apply_override(data, "data.fresh[0]=1")
+    assert error.value.problems[0].path == "data.fresh[0]" and data["data"]["fresh"] == []
+
+
+def test_a_bad_override_names_the_recipe_file(tmp_path):
+    path = _write(tmp_path / "r.yaml", {"extends": str(RECIPES / "demo_cpu.yaml")})
+    with pytest.raises(RecipeError) as error:
+        load_recipe(path, ["train.seed.value=1"])
+    assert str(path) in str(error.value) and error.value.problems[0].path == "train.seed"
