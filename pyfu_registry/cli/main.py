@@ -26,6 +26,8 @@ COMMAND_MODULES = (
     "eval_cmd",
     "predict_cmd",
     "demo_cmd",
+    "study_cmd",
+    "export_cmd",
 )
 
 EXIT_BAD_INPUT = 2

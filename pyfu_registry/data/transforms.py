@@ -44,27 +44,29 @@ PAD_COLOUR = tuple(int(round(m * 255)) for m in IMAGENET_MEAN)
 def flip_projection(proj: SphericalProjection) -> SphericalProjection:
     """The projection of the left-right mirrored scan: columns reversed, ``y`` negated."""
     width = proj.width
-    xyz = proj.xyz_image[:, ::-1].copy()
-    xyz[..., 1] = np.where(proj.mask[:, ::-1], -xyz[..., 1], xyz[..., 1])
+    images = proj.images[:, :, ::-1].copy()
+    np.negative(images[2], out=images[2], where=proj.mask[:, ::-1])
     return replace(
         proj,
         proj_x=(width - 1 - proj.proj_x).astype(np.int64),
-        range_image=proj.range_image[:, ::-1].copy(),
         index_image=proj.index_image[:, ::-1].copy(),
-        xyz_image=xyz,
-        remission_image=proj.remission_image[:, ::-1].copy(),
+        images=images,
         mask=proj.mask[:, ::-1].copy(),
     )
+
+
+def flip_pixels(pixels_uv: np.ndarray, width: int) -> np.ndarray:
+    """Continuous pixel positions in an image ``width`` wide, mirrored: ``u -> W - u`` (a copy)."""
+    uv = np.array(pixels_uv, dtype=np.float64, copy=True)
+    uv[:, 0] = width - uv[:, 0]
+    return uv
 
 
 def flip_camera(image: np.ndarray, pixels_uv: np.ndarray, labels: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Mirror a camera image (H × W × C) and the points' continuous pixel positions (``u -> W - u``)."""
-    width = image.shape[1]
-    uv = np.array(pixels_uv, dtype=np.float64, copy=True)
-    uv[:, 0] = width - uv[:, 0]
     flipped_labels = None if labels is None else labels[:, ::-1].copy()
-    return image[:, ::-1].copy(), uv, flipped_labels
+    return image[:, ::-1].copy(), flip_pixels(pixels_uv, image.shape[1]), flipped_labels
 
 
 # ---------------------------------------------------------------- fusion (built sample, centred crop)

@@ -32,18 +32,18 @@ data:
 model:
   num_classes: 20                      # 19 classes + ignore
   lidar_backbone:
-    name: efficientps_rv               # B1, taps (2,8), (4,16), (8,32); FPN/head 128
+    name: efficientps_rv               # B1, stages 3, 4, 6 tapped at (1,4), (2,8), (4,16); FPN/head 128
     params: {fpn_channels: 128, head_channels: 128}
   camera_backbone:
-    name: efficientps                  # B5, FPN 256, full semantic head
+    name: efficientps                  # B5, FPN 256 on stages 3, 4, 6, 9, full semantic head; taps 3, 4, 6
     num_classes: 20                    # Cityscapes training classes + ignore (KITTI semantic benchmark)
   fusion:
     channels: 128
     # Grids one octave finer horizontally than the lidar taps (DESIGN §4).
     levels:
+      - {grid_stride: [1, 2], block: {name: brb_bb}}
       - {grid_stride: [2, 4], block: {name: brb_bb}}
       - {grid_stride: [4, 8], block: {name: brb_bb}}
-      - {grid_stride: [8, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
     params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
@@ -53,27 +53,17 @@ train:
   out_dir: runs/paper/semantic_kitti
   precision: bf16
   sync_batchnorm: true
+  # Every row of Tables I-II starts from the same pretrained backbones and trains only its
+  # fusion stage (paper §IV-A). Run a table in order (DESIGN §7, docs/architecture.md):
+  #   1. semantic_kitti_lidar_only.yaml  -> runs/paper/semantic_kitti_lidar_only/lidar
+  #   2. semantic_kitti_camera.yaml      -> runs/paper/semantic_kitti_camera/camera (both backbones)
+  #   3. any fusion row (this stage), which starts from step 2's checkpoint.
+  # (The lidar and camera stages' hyper-parameters live in those two recipes.)
   stages:
-    # Lidar backbone: batch 16, SGD lr 0.07, flip 0.5, random crop 64 x 1024.
-    - name: lidar
-      batch_size: 16
-      epochs: 150
-      optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [64, 1024]
-    # Camera backbone (from Cityscapes weights): batch 4, lr 0.0007 (EfficientPS), flip,
-    # Gaussian blur p 0.5, random crop 300 x 600, rotation +-5 deg.
-    - name: camera
-      batch_size: 4
-      epochs: 200
-      optimizer: {name: sgd, lr: 0.0007, momentum: 0.9, weight_decay: 0.0001}
-      flip: 0.5
-      crop: [300, 600]
-      blur: 0.5
-      rotation_deg: 5.0
     # Fusion: both backbones frozen (parameters and normalisation statistics), batch 16,
     # SGD lr 0.07, flip only, no crop (the overlap is small).
     - name: fusion
+      init_from: runs/paper/semantic_kitti_camera/camera
       batch_size: 16
       epochs: 50
       optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
