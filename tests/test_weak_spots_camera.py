@@ -17,7 +17,8 @@ from pyfu_registry.geometry.camera import (
 from pyfu_registry.geometry.spherical import spherical_projection
 from pyfu_registry.specs import Crop
 
-P2 = np.array([[100.0, 0.0, 50.0, 0.0], [0.0, 100.0, 20.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+# A fourth column as in KITTI's P2 (the stereo baseline): it makes Tr's bottom row count.
+P2 = np.array([[100.0, 0.0, 50.0, 4.5], [0.0, 100.0, 20.0, 0.2], [0.0, 0.0, 1.0, 0.003]])
 TR = np.array([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.0], [1.0, 0.0, 0.0, 0.0]])  # lidar x forward -> camera z
 
 
