@@ -75,16 +75,14 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown case(s) {unknown}; choose from {', '.join(CASES)}")
     print(f"load average at start: {os.getloadavg()[0]:.2f}; threads {args.threads}; torch {torch.__version__}")
-    rows = []
-    with tempfile.TemporaryDirectory() as folder:
-        for case in cases:
-            rows.append(bench_case(case, args.runs, args.threads, Path(folder)))
     header = f"{'case':<12} {'input':<12} {'export s':>9} {'max|diff|':>10} {'torch ms':>9} {'ort ms':>9} {'torch/ort':>9}"
     print(header)
-    print("-" * len(header))
-    for r in rows:
-        print(f"{r['case']:<12} {r['input']:<12} {r['export_s']:>9.1f} {r['max_abs_diff']:>10.2e} {r['torch_ms']:>9.2f} "
-              f"{r['ort_ms']:>9.2f} {r['torch_ms'] / r['ort_ms']:>9.2f}")
+    print("-" * len(header), flush=True)
+    with tempfile.TemporaryDirectory() as folder:
+        for case in cases:  # one row per case as it finishes: exports take minutes on a busy machine
+            r = bench_case(case, args.runs, args.threads, Path(folder))
+            print(f"{r['case']:<12} {r['input']:<12} {r['export_s']:>9.1f} {r['max_abs_diff']:>10.2e} "
+                  f"{r['torch_ms']:>9.2f} {r['ort_ms']:>9.2f} {r['torch_ms'] / r['ort_ms']:>9.2f}", flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 
