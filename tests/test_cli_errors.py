@@ -82,18 +82,17 @@ CASES = [
     # train
     Case("train-unknown-stage", ("train", "{recipe}", "--stages", "lidar,bogus"), "bogus"),
     Case("train-no-data", ("train", DEMO, "--set", "data.root={tmp}/nowhere"), "{tmp}/nowhere"),
-    Case("train-out-dir-is-a-file", ("train", "{recipe}", "--stages", "lidar", "--out", "{a_file}"), "{a_file}",
-         fixed_by=9),
+    Case("train-out-dir-is-a-file", ("train", "{recipe}", "--stages", "lidar", "--out", "{a_file}"), "{a_file}"),
     # eval / predict
     Case("eval-no-checkpoint", ("eval", "{recipe}", "--checkpoint", "{tmp}/none.pt"), "{tmp}/none.pt"),
     Case("eval-junk-checkpoint", ("eval", "{recipe}", "--checkpoint", "{junk}"), "{junk}"),
     Case("eval-shape-mismatch", ("eval", "{recipe}", "--checkpoint", "{misfit}"), "{misfit}",
          "fusion_network.classifier.weight"),
     Case("eval-text-among-weights", ("eval", "{recipe}", "--checkpoint", "{text_weight}"), "{text_weight}",
-         "fusion_network.classifier.bias", fixed_by=9),
+         "fusion_network.classifier.bias"),
     Case("predict-junk-checkpoint", ("predict", "{recipe}", "--checkpoint", "{junk}", "--out", "{tmp}/p"), "{junk}"),
     Case("predict-out-is-a-file", ("predict", "{recipe}", "--checkpoint", "{fusion}", "--out", "{a_file}"),
-         "{a_file}", fixed_by=9),
+         "{a_file}"),
     # eval-labels
     Case("eval-labels-no-predictions", ("eval-labels", "--dataset", "{labels_root}", "--predictions", "{tmp}/nowhere"),
          "{tmp}/nowhere"),
