@@ -87,9 +87,9 @@ def _data() -> dict:
     ("train.stages[2].name=x", "train.stages[2]", "no list item 2 to override"),
     ("train.stages[2]=x", "train.stages[2]", "no list item 2 to override"),
     ("train.seed[0]=1", "train.seed[0]", "no list item 0 to override"),
-    ("train.seed.value=1", "train.seed", "is not a mapping; cannot override inside it"),
-    ("train.seed.deeper.value=1", "train.seed", "is not a mapping; cannot override inside it"),
-    ("train.stages.name=x", "train.stages", "is not a mapping; cannot override inside it"),
+    ("train.seed.value=1", "train.seed", "not a mapping"),
+    ("train.seed.deeper.value=1", "train.seed", "not a mapping"),
+    ("train.stages.name=x", "train.stages", "a list"),
     ("no_equals_sign", "--set", "is not of the form key.path=value"),
     ("=3", "--set", "is not of the form key.path=value"),
 ])
