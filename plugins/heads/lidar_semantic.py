@@ -16,6 +16,10 @@ class SemanticHeadParams(PluginParams):
     channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch")
     dpc_levels: int = Field(1, ge=0, description="coarsest levels that get a DPC instead of an LSFE")
     norm: NormName = "batch"
+    init_from_lidar_head: bool = Field(
+        False, description="start the head in a fresh fusion stage from the trained lidar backbone's "
+        "semantic head (same levels, channels and dpc_levels needed; checked strictly); "
+        "false: trained from scratch")
 
 
 class LidarSemanticHead(Head[SemanticHeadParams]):

@@ -14,6 +14,7 @@ from torch import nn
 from ..recipe.schema import Recipe
 from .checkpoint import CheckpointError, check_finite, load_checkpoint, load_model_state
 from .freeze import apply_freeze, checkpoint_digests, module_digests
+from .head_init import start_head_from_lidar
 from .stages import Stage
 
 log = logging.getLogger(__name__)
@@ -49,7 +50,8 @@ def required_modules(stage: Stage) -> tuple[str, ...]:
 
 def hand_over(recipe: Recipe, model: nn.Module, stage: Stage, source: Path | None) -> HandOver:
     """Load ``source`` (the previous stage's checkpoint or ``init_from``) into ``model``, strictly unless
-    the stage says ``strict_load: false``, then freeze all but the stage's trainable part."""
+    the stage says ``strict_load: false``; a fusion stage may then start its pyramid head from the
+    lidar head (:mod:`.head_init`). Called on a fresh start only (a resume loads the stage's own state)."""
     config = stage.config
     required = required_modules(stage)
     record = HandOver()
@@ -79,6 +81,8 @@ def hand_over(recipe: Recipe, model: nn.Module, stage: Stage, source: Path | Non
         record.source = str(source)
     if "camera_backbone" in stage.trainable and stage.name == "fusion" and "camera_backbone" not in record.modules:
         _camera_start(recipe, model, source)
+    if stage.name == "fusion":
+        start_head_from_lidar(recipe, model, record.modules)
     return record
 
 
