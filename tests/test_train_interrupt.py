@@ -64,7 +64,8 @@ def test_interrupt_then_resume_is_bit_identical(tiny_root, tmp_path, reference, 
         process.send_signal(signum)
     _, stderr = process.communicate(timeout=240)
     context = f"signals {signals} after iteration {moment}; stderr:\n{stderr}"
-    assert process.returncode == 130, context
+    # 130 from the CLI; a second SIGINT that lands after the stop finished kills the exiting interpreter (-2)
+    assert process.returncode in ((130,) if len(signals) == 1 else (130, -signal.SIGINT)), context
     assert "Traceback" not in stderr, context
     if len(signals) == 1:
         assert "finishes its current step" in stderr and "continue with --resume" in stderr, context
