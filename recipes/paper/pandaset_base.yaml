@@ -69,7 +69,7 @@ train:
     # flip only, no crop.
     - name: fusion
       init_from: runs/paper/pandaset_lidar_only/lidar
-      batch_size: 8
+      batch_size: 8   # per process, assuming 1 GPU (= the paper's global 8); under torchrun --nproc_per_node=N give 8/N
       epochs: 50
       optimizer: {name: adam, lr: 0.001, weight_decay: 0.0001}
       flip: 0.5

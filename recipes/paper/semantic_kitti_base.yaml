@@ -64,7 +64,7 @@ train:
     # SGD lr 0.07, flip only, no crop (the overlap is small).
     - name: fusion
       init_from: runs/paper/semantic_kitti_camera/camera
-      batch_size: 16
+      batch_size: 16   # per process, assuming 1 GPU (= the paper's global 16); under torchrun --nproc_per_node=N give 16/N
       epochs: 50
       optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
       flip: 0.5

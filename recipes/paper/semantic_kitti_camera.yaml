@@ -14,7 +14,7 @@ train:
     # 300 x 600, rotation +-5 deg.
     - name: camera
       init_from: runs/paper/semantic_kitti_lidar_only/lidar
-      batch_size: 4
+      batch_size: 4   # per process, assuming 1 GPU (= the paper's global 4); under torchrun --nproc_per_node=N give 4/N
       epochs: 200
       optimizer: {name: sgd, lr: 0.0007, momentum: 0.9, weight_decay: 0.0001}
       flip: 0.5

@@ -11,7 +11,7 @@ train:
   out_dir: runs/paper/semantic_kitti_lidar_only
   stages:
     - name: lidar
-      batch_size: 16
+      batch_size: 16   # per process, assuming 1 GPU (= the paper's global 16); under torchrun --nproc_per_node=N give 16/N
       epochs: 150
       optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
       flip: 0.5

@@ -16,7 +16,7 @@ train:
   stages:
     - name: camera
       init_from: runs/paper/semantic_kitti_lidar_only/lidar
-      batch_size: 4
+      batch_size: 4   # per process, assuming 1 GPU (= the paper's global 4); under torchrun --nproc_per_node=N give 4/N
       epochs: 200
       optimizer: {name: sgd, lr: 0.0001, momentum: 0.9, weight_decay: 0.0001}
       flip: 0.5
@@ -24,7 +24,7 @@ train:
       blur: 0.5
       rotation_deg: 5.0
     - name: fusion
-      batch_size: 16
+      batch_size: 16   # per process, assuming 1 GPU (= the paper's global 16); under torchrun --nproc_per_node=N give 16/N
       epochs: 50
       optimizer: {name: sgd, lr: 0.07, momentum: 0.9, weight_decay: 0.0001}
       flip: 0.5
