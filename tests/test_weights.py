@@ -70,9 +70,10 @@ def test_torchvision_efficientnet_into_range_view_encoder(tmp_path: Path) -> Non
     report = load_weights(module, tmp_path / "tv.pt")  # auto -> torchvision
     assert report.source == "torchvision"
     assert report.missing == [] and report.unexpected == [] and report.mismatched == []
-    # Truncated after stage 6: stage 7, the 1x1 conv and the classifier are dropped by design.
+    # Truncated after stage 6 (= features[5]): stages 7-9 (features[6], [7], the 1x1 conv
+    # features[8]) and the classifier are dropped by design, as the paper removes them.
     assert {k.split(".")[0] + "." + k.split(".")[1] for k in report.dropped if k.startswith("features")} == {
-        "features.7", "features.8"}
+        "features.6", "features.7", "features.8"}
     assert any(k.startswith("classifier.") for k in report.dropped)
     assert report.uncovered and all(not k.startswith("encoder.") for k in report.uncovered)
     features = module.encoder.model.features
