@@ -68,9 +68,9 @@ CASES = [
     Case("recipe-not-a-mapping", ("recipe", "validate", "{list_yaml}"), "{list_yaml}"),
     Case("recipe-unknown-key", ("graph", DEMO, "--set", "model.fusion.chanels=3"), DEMO, "model.fusion.chanels"),
     Case("recipe-base-missing", ("recipe", "validate", "{orphan_yaml}"), "{orphan_yaml}", "nowhere.yaml"),
-    Case("recipe-binary-file", ("recipe", "validate", "{binary_yaml}"), "{binary_yaml}", fixed_by=8),
+    Case("recipe-binary-file", ("recipe", "validate", "{binary_yaml}"), "{binary_yaml}"),
     Case("recipe-zero-stride", ("recipe", "validate", DEMO, "--set", "model.fusion.levels[0].grid_stride=[0,4]"),
-         DEMO, "model.fusion.levels[0].grid_stride", fixed_by=8),
+         DEMO, "model.fusion.levels[0].grid_stride"),
     # data
     Case("data-overlap-no-dataset", ("data", "overlap", "--dataset", "{tmp}/nowhere"), "{tmp}/nowhere"),
     Case("data-render-no-frame", ("data", "render", "--dataset", "{kitti}", "--sequence", "08", "--frame", "42",
@@ -78,7 +78,7 @@ CASES = [
     Case("data-truncated-scan", ("data", "overlap", "--dataset", "{broken_kitti}", "--sequences", "08"),
          "{broken_bin}"),
     Case("data-folder-for-a-scan", ("data", "overlap", "--dataset", "{folder_kitti}", "--sequences", "08"),
-         "{folder_bin}", fixed_by=10),
+         "{folder_bin}"),
     # train
     Case("train-unknown-stage", ("train", "{recipe}", "--stages", "lidar,bogus"), "bogus"),
     Case("train-no-data", ("train", DEMO, "--set", "data.root={tmp}/nowhere"), "{tmp}/nowhere"),
