@@ -30,7 +30,11 @@ from torch import nn
 from .specs import BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec
 
 #: Version of the plugin API this core implements; plugins declare the one they target.
+#: Version 1: an entry point of ``pyfu.plugins`` names a module implementing the
+#: ``pyfu_plugins`` hook or one plugin class (``pkg.module:Class``).
 PLUGIN_API_VERSION = 1
+#: The entry-point forms a plugin of :data:`PLUGIN_API_VERSION` may use.
+ENTRY_POINT_FORMS = ("module with the pyfu_plugins hook", "plugin class (pkg.module:Class)")
 
 KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
 

@@ -1,8 +1,9 @@
 """Plugin discovery through the ``pyfu.plugins`` entry-point group, on pluggy.
 
 Every plugin, built-in or third-party, arrives the same way: an installed distribution
-declares an entry point naming a module, the module implements the ``pyfu_plugins`` hook
-(:mod:`pyfu_registry.hookspecs`) and returns plugin classes. A module that fails to import,
+declares an entry point naming either a module that implements the ``pyfu_plugins`` hook
+(:mod:`pyfu_registry.hookspecs`) and returns plugin classes, or one plugin class itself
+(``pkg.module:Class``). A module that fails to import,
 a class that breaks the interface or targets another API version is recorded as broken and
 the rest still load; two distributions registering one ``(kind, name)`` are a conflict that
 a qualified name ``dist:name`` resolves, except that a built-in plugin (of
@@ -131,12 +132,24 @@ class Registry:
 
     def _load(self, entry_point: metadata.EntryPoint, source: Source) -> None:
         try:
-            module = entry_point.load()
+            loaded = entry_point.load()
         except Exception as error:  # noqa: BLE001 - isolation: one broken plugin must not stop the rest
             self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
                                             f"import failed: {type(error).__name__}: {error}"))
             return
-        self.register_module(module, source)
+        if isinstance(loaded, type):  # ``name = "pkg.module:Class"``: the plugin class itself
+            self.register_class(loaded, source)
+        elif isinstance(loaded, ModuleType):
+            self.register_module(loaded, source)
+        else:
+            self.broken.append(BrokenPlugin(source.entry_point, source.distribution, source.version,
+                                            f"names {type(loaded).__name__} {loaded!r}, neither a module with the "
+                                            "pyfu_plugins hook nor a plugin class"))
+
+    def register_class(self, plugin_class: type, source: Source) -> None:
+        """Register one plugin class that an entry point names directly under ``source``."""
+        self._sources[f"{source.distribution}:{source.entry_point}"] = source
+        self._add_class(plugin_class, source, plugin_class.__module__)
 
     def register_module(self, module: ModuleType | object, source: Source) -> None:
         """Register a module implementing the ``pyfu_plugins`` hook under ``source``."""

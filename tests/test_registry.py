@@ -190,3 +190,38 @@ def test_unknown_names_and_kinds_get_helpful_errors() -> None:
         registry.get("backbone", "conv1x1")
     with pytest.raises(PluginError, match="no fusion_block named 'other:conv1x1'"):
         registry.get("fusion_block", "other:conv1x1")
+
+
+# -- entry-point forms ----------------------------------------------------------------
+class _FakeDist:
+    metadata = {"Name": "test-dist"}
+    version = "1.0"
+
+
+def _entry_point(name: str, value: str) -> object:
+    """A ``pyfu.plugins`` entry point of an installed-looking distribution, pointing into this module."""
+    from importlib import metadata
+    entry_point = metadata.EntryPoint(name, value, "pyfu.plugins")
+    try:
+        return entry_point._for(_FakeDist())  # type: ignore[attr-defined]
+    except AttributeError:  # pragma: no cover - older importlib.metadata
+        return entry_point
+
+
+def test_entry_point_may_name_the_plugin_class_or_a_hook_module() -> None:
+    registry = Registry(frozenset())
+    registry.load_entry_point(_entry_point("conv1x1", f"{__name__}:Conv1x1"))
+    assert registry.broken == [], [str(b) for b in registry.broken]
+    info = registry.get("fusion_block", "conv1x1")
+    assert info.plugin.__class__ is Conv1x1 and info.module == __name__ and info.distribution == "test-dist"
+    registry.load_entry_point(_entry_point("builtin_irb", "pyfu_plugins.fusion.irb"))
+    assert registry.broken == [] and "irb" in registry.names("fusion_block")
+
+
+def test_entry_point_naming_neither_a_class_nor_a_module_is_broken() -> None:
+    registry = Registry(frozenset())
+    registry.load_entry_point(_entry_point("oops", f"{__name__}:plugin_module"))
+    [broken] = registry.broken
+    assert broken.entry_point.startswith("oops = ") and "neither a module" in broken.error
+    registry.load_entry_point(_entry_point("not_a_plugin", f"{__name__}:_FakeDist"))
+    assert "_FakeDist" in str(registry.broken[-1]) and "not a subclass" in registry.broken[-1].error
