@@ -426,7 +426,7 @@ def test_pytest_conformance_on_the_installed_distribution(example_plugins_site: 
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PYTHONPATH", str(example_plugins_site.site))
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--pyfu-conformance=pyfu-example-plugins")
-    result.assert_outcomes(passed=10)
+    result.assert_outcomes(passed=28)  # tiny_lidar 10 checks, tiny_fusion 9, tiny_head 9
 
 
 def test_pytest_conformance_reports_broken_entry_points(example_plugins_site: InstalledPackage,

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import pytest
 import torch
 
+from pyfu_registry.conformance import run_checks
 from pyfu_registry.errors import PluginError
 from pyfu_registry.registry import DISABLE_ENV, Registry, get_registry, reset_registry
 from pyfu_registry.specs import BackboneInput
@@ -31,7 +32,9 @@ def test_the_install_is_real_and_does_not_leak(example_plugins: InstalledPackage
     dist = metadata.distribution("pyfu-example-plugins")
     assert dist.version == "0.1.0"
     assert Path(str(dist.locate_file(""))).resolve() == example_plugins.site.resolve()
-    assert [(e.name, e.value) for e in dist.entry_points if e.group == "pyfu.plugins"] == [
+    assert sorted((e.name, e.value) for e in dist.entry_points if e.group == "pyfu.plugins") == [
+        ("tiny_fusion", "pyfu_example_plugins.tiny_fusion:TinyFusion"),
+        ("tiny_head", "pyfu_example_plugins.tiny_head:TinyHead"),
         ("tiny_lidar", "pyfu_example_plugins.tiny_lidar")]
 
 
@@ -157,9 +160,21 @@ def _code_blocks(language: str) -> list[str]:
 
 @pytest.mark.parametrize(("language", "path"), [
     ("python", "pyfu_example_plugins/tiny_lidar.py"),
+    ("python", "pyfu_example_plugins/tiny_fusion.py"),
+    ("python", "pyfu_example_plugins/tiny_head.py"),
     ("toml", "pyproject.toml"),
     ("yaml", "tiny_lidar.yaml"),
 ])
 def test_guide_shows_the_installed_example_verbatim(language: str, path: str) -> None:
     text = (EXAMPLE / path).read_text(encoding="utf-8")
     assert text in _code_blocks(language), f"docs/plugins.md must show {path} verbatim in a ```{language} block"
+
+
+def test_guide_fusion_and_head_examples_are_registered_by_class_entry_points(
+        example_plugins: InstalledPackage) -> None:
+    registry = get_registry()
+    assert registry.broken == [], [str(b) for b in registry.broken]
+    for kind, name in (("fusion_block", "tiny_fusion"), ("head", "tiny_head")):
+        info = registry.get(kind, f"pyfu-example-plugins:{name}")
+        assert info.module == f"pyfu_example_plugins.{name}"
+        assert run_checks(info.plugin).passed
