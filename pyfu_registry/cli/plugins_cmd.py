@@ -1,8 +1,10 @@
-"""``pyfu plugins list | show | doctor``: what is installed, what it accepts, what is broken."""
+"""``pyfu plugins list | show | doctor | new``: what is installed, what it accepts, what is broken,
+and the skeleton of a new plugin package."""
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from ..interfaces import KINDS
@@ -11,7 +13,7 @@ from ._common import format_table, print_json
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("plugins", help="list, show and diagnose installed plugins",
+    parser = subparsers.add_parser("plugins", help="list, show and diagnose installed plugins; scaffold a new one",
                                    description="Inspect the plugins registered through the pyfu.plugins entry points.")
     commands = parser.add_subparsers(dest="plugins_command", metavar="COMMAND", required=True)
     listing = commands.add_parser("list", help="list registered plugins")
@@ -27,6 +29,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                  "any is broken or conflicting; a name shadowed by a built-in is a warning)")
     doctor.add_argument("--json", action="store_true", help="machine-readable output")
     doctor.set_defaults(func=_doctor)
+    new = commands.add_parser("new", help="write the skeleton of a plugin package (installs and passes check-plugin)",
+                              description="Write a plugin package: pyproject.toml with the pyfu.plugins entry point, "
+                                          "the plugin file, a conformance test and a README.")
+    new.add_argument("kind", choices=KINDS, help="plugin kind")
+    new.add_argument("name", help="plugin name (a lower-case Python identifier)")
+    new.add_argument("--out", type=Path, help="folder to create (absent or empty; default ./pyfu-NAME)")
+    new.set_defaults(func=_new)
 
 
 def _describe(info: PluginInfo, note: str = "") -> dict:
@@ -130,3 +139,13 @@ def _doctor(args: argparse.Namespace) -> int:
         if not (registry.broken or conflicts or registry.disabled or registry.disabled_entry_points):
             print("no problems found")
     return 1 if registry.broken or registry.unresolved_conflicts() else 0
+
+
+def _new(args: argparse.Namespace) -> int:
+    from ..scaffold import write_skeleton  # only this command needs the templates
+
+    out = args.out or Path("pyfu-" + args.name.replace("_", "-"))
+    for path in write_skeleton(args.kind, args.name, out):
+        print(f"wrote {path}")
+    print(f"next: pip install -e {out} && pyfu check-plugin {args.name}")
+    return 0
