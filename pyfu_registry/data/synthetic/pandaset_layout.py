@@ -40,7 +40,7 @@ from ..label_config import load_label_config
 from .camera import render
 from .lidar import ScannerConfig, scan
 from .scene import MATERIALS, Scene
-from .writer import STATS_FILE, SynthConfig, _sequence_key, sequence_scene
+from .writer import STATS_FILE, SynthConfig, _sequence_key, clear_for_new_run, sequence_scene
 
 #: PandaSet class id per synthetic material (the scenes carry SemanticKITTI raw ids).
 PANDASET_CLASS = {
@@ -211,18 +211,8 @@ def _write_sequence_files(config: PandaSetSynthConfig, sequence: str, root: Path
         for p in lidar_poses])
 
 
-def _stale_frames(root: Path, config: PandaSetSynthConfig) -> list[Path]:
-    """Frame files of an earlier, longer run that this run would not overwrite."""
-    stale = []
-    for sequence in config.sequences:
-        seq = root / sequence
-        for folder, suffix in (("lidar", ".pkl.gz"), ("annotations/semseg", ".pkl.gz"),
-                               ("camera/front_camera", ".jpg")):
-            for path in (seq / folder).glob(f"*{suffix}"):
-                stem = path.name[: -len(suffix)]
-                if stem.isdigit() and int(stem) >= config.scans:
-                    stale.append(path)
-    return sorted(stale)
+#: Per-frame files of a PandaSet sequence folder (folder -> file ending).
+_FRAME_FOLDERS = {"lidar": ".pkl.gz", "annotations/semseg": ".pkl.gz", "camera/front_camera": ".jpg"}
 
 
 def write_pandaset(out: str | Path, config: PandaSetSynthConfig, *, overwrite: bool = False,
@@ -232,13 +222,7 @@ def write_pandaset(out: str | Path, config: PandaSetSynthConfig, *, overwrite: b
     if config.scans > 100:
         raise DataError(f"--scans {config.scans}: PandaSet frame files are numbered NN (at most 100 per sequence)")
     root = Path(out)
-    stale = _stale_frames(root, config)
-    if stale and not overwrite:
-        raise DataError(f"{stale[0].parent}: holds {len(stale)} frame file(s) beyond --scans {config.scans} "
-                        "from an earlier run; use an empty output folder or --overwrite")
-    for path in stale:
-        path.unlink()
-    (root / STATS_FILE).unlink(missing_ok=True)
+    clear_for_new_run(root, [root / q for q in config.sequences], _FRAME_FOLDERS, config.scans, overwrite)
     moments = []
     for sequence in config.sequences:
         _write_sequence_files(config, sequence, root)

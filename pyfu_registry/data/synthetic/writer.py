@@ -97,16 +97,20 @@ def _write_sequence_files(config: SynthConfig, sequence: str, root: Path) -> Non
 _FRAME_FOLDERS = {"velodyne": ".bin", "labels": ".label", "image_2": ".png", "image_2_labels": ".png"}
 
 
-def _stale_frames(root: Path, config: SynthConfig) -> list[Path]:
-    """Frame files of an earlier, longer run that this run would not overwrite."""
-    stale = []
-    for sequence in config.sequences:
-        seq = sequence_dir(root, sequence)
-        for folder, suffix in _FRAME_FOLDERS.items():
-            for path in (seq / folder).glob(f"*{suffix}"):
-                if path.stem.isdigit() and int(path.stem) >= config.scans:
-                    stale.append(path)
-    return sorted(stale)
+def clear_for_new_run(root: Path, sequence_dirs: list[Path], frame_folders: dict[str, str], scans: int,
+                      overwrite: bool) -> None:
+    """Make ``root`` ready for a run of ``scans`` frames per sequence: frame files of an earlier,
+    longer run (they would mix with the new ones) are an error, or deleted with ``overwrite``;
+    ``stats.json`` is removed, so it marks a finished data set only once written again."""
+    stale = sorted(path for seq in sequence_dirs for folder, suffix in frame_folders.items()
+                   for path in (seq / folder).glob(f"*{suffix}")
+                   if path.name[: -len(suffix)].isdigit() and int(path.name[: -len(suffix)]) >= scans)
+    if stale and not overwrite:
+        raise DataError(f"{stale[0].parent}: holds {len(stale)} frame file(s) beyond --scans {scans} "
+                        "from an earlier run; use an empty output folder or --overwrite")
+    for path in stale:
+        path.unlink()
+    (root / STATS_FILE).unlink(missing_ok=True)
 
 
 def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, overwrite: bool = False,
@@ -119,13 +123,7 @@ def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, ove
     frames just finished (for a progress bar).
     """
     root = Path(out)
-    stale = _stale_frames(root, config)
-    if stale and not overwrite:
-        raise DataError(f"{stale[0].parent}: holds {len(stale)} frame file(s) beyond --scans {config.scans} "
-                        "from an earlier run; use an empty output folder or --overwrite")
-    for path in stale:
-        path.unlink()
-    (root / STATS_FILE).unlink(missing_ok=True)
+    clear_for_new_run(root, [sequence_dir(root, q) for q in config.sequences], _FRAME_FOLDERS, config.scans, overwrite)
     jobs = []
     for sequence in config.sequences:
         _write_sequence_files(config, sequence, root)
