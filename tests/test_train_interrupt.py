@@ -4,6 +4,8 @@ uninterrupted run."""
 
 from __future__ import annotations
 
+import contextlib
+
 import os
 import random
 import signal
@@ -25,10 +27,23 @@ STAGES = [{"name": "lidar", "iterations": 16, "batch_size": 2, "checkpoint_every
 MOMENTS = random.Random(os.environ.get("PYFU_TEST_SEED", str(time.time_ns()))).sample(range(1, 14), 3)
 
 
+@contextlib.contextmanager
+def one_torch_thread():
+    """The interrupted run is a subprocess on one thread; the in-process runs it is compared with
+    use one thread too (float results depend on the thread count through reduction order)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def reference(tiny_root, tmp_path_factory) -> dict[str, torch.Tensor]:
     out = tmp_path_factory.mktemp("straight") / "run"
-    return load_checkpoint(train(tiny_recipe(tiny_root, out, STAGES))[0].checkpoint)["model"]
+    with one_torch_thread():
+        return load_checkpoint(train(tiny_recipe(tiny_root, out, STAGES))[0].checkpoint)["model"]
 
 
 def _launch(recipe_path: Path, out: Path) -> subprocess.Popen:
@@ -82,7 +97,8 @@ def test_interrupt_then_resume_is_bit_identical(tiny_root, tmp_path, reference, 
 
     stale = out / "lidar" / ".checkpoint.pt.left-by-a-kill.tmp"
     stale.write_bytes(b"half a checkpoint")
-    resumed = train(tiny_recipe(tiny_root, out, STAGES), resume=True)[0]
+    with one_torch_thread():
+        resumed = train(tiny_recipe(tiny_root, out, STAGES), resume=True)[0]
     assert not stale.exists()
     assert resumed.complete
     final = load_checkpoint(resumed.checkpoint)["model"]
