@@ -61,7 +61,7 @@ CASES = [
     # recipe
     Case("recipe-file-missing", ("recipe", "validate", "{tmp}/none.yaml"), "{tmp}/none.yaml"),
     Case("recipe-unknown-plugin", ("recipe", "validate", DEMO, "--set", "model.head.name=nope"), DEMO,
-         "model.head.name", fixed_by=8),  # today the first line says "recipe demo_cpu", not its file
+         "model.head.name"),
     Case("recipe-bad-yaml", ("recipe", "show", "{bad_yaml}"), "{bad_yaml}"),
     Case("recipe-import-path", ("recipe", "validate", DEMO, "--set", "model.head.name=os.system"), DEMO,
          "model.head.name"),
