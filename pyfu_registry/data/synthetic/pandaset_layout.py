@@ -40,7 +40,7 @@ from ..label_config import load_label_config
 from .camera import render
 from .lidar import ScannerConfig, scan
 from .scene import MATERIALS, Scene
-from .writer import STATS_FILE, SynthConfig, _sequence_key, clear_for_new_run, sequence_scene
+from .writer import STATS_FILE, SynthConfig, _sequence_key, channel_statistics, clear_for_new_run, sequence_scene
 
 #: PandaSet class id per synthetic material (the scenes carry SemanticKITTI raw ids).
 PANDASET_CLASS = {
@@ -232,16 +232,8 @@ def write_pandaset(out: str | Path, config: PandaSetSynthConfig, *, overwrite: b
             moments.append(_frame_job(config, sequence, frame, scene, root))
             if progress:
                 progress(1)
-    total = np.sum(moments, axis=0)
-    count = np.maximum(total[0], 1.0)
-    means = total[1] / count
-    stds = np.sqrt(np.maximum(total[2] / count - means ** 2, 1e-12))
     stats = {
-        "channels": ["range", "x", "y", "z", "remission"],
-        "means": [round(float(v), 6) for v in means],
-        "stds": [round(float(v), 6) for v in stds],
-        "num_points": int(total[0][0]),
-        "num_scans": len(moments),
+        **channel_statistics(moments),
         "generator": {"layout": "pandaset", "sequences": list(config.sequences), "scans": config.scans,
                       "seed": config.seed, "scanner": asdict(config.scanner), "image_hw": list(config.image_hw),
                       "step_m": config.step_m},

@@ -97,6 +97,17 @@ def _write_sequence_files(config: SynthConfig, sequence: str, root: Path) -> Non
 _FRAME_FOLDERS = {"velodyne": ".bin", "labels": ".label", "image_2": ".png", "image_2_labels": ".png"}
 
 
+def channel_statistics(moments: list[np.ndarray]) -> dict:
+    """Per-channel means and stds (range, x, y, z, remission) of a data set from each scan's
+    ``3 x 5`` moments (count, sum, sum of squares): the normalisation of ``stats.json``."""
+    total = np.sum(moments, axis=0) if moments else np.zeros((3, 5))
+    count = np.maximum(total[0], 1.0)
+    means = total[1] / count
+    stds = np.sqrt(np.maximum(total[2] / count - means ** 2, 1e-12))
+    return {"channels": ["range", "x", "y", "z", "remission"], "means": [round(float(v), 6) for v in means],
+            "stds": [round(float(v), 6) for v in stds], "num_points": int(total[0][0]), "num_scans": len(moments)}
+
+
 def clear_for_new_run(root: Path, sequence_dirs: list[Path], frame_folders: dict[str, str], scans: int,
                       overwrite: bool) -> None:
     """Make ``root`` ready for a run of ``scans`` frames per sequence: frame files of an earlier,
@@ -141,16 +152,8 @@ def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, ove
             moments.append(_frame_job(job)[1])
             if progress:
                 progress(1)
-    total = np.sum(moments, axis=0) if moments else np.zeros((3, 5))
-    count = np.maximum(total[0], 1.0)
-    means = total[1] / count
-    stds = np.sqrt(np.maximum(total[2] / count - means ** 2, 1e-12))
     stats = {
-        "channels": ["range", "x", "y", "z", "remission"],
-        "means": [round(float(v), 6) for v in means],
-        "stds": [round(float(v), 6) for v in stds],
-        "num_points": int(total[0][0]),
-        "num_scans": len(jobs),
+        **channel_statistics(moments),
         "generator": {
             "sequences": list(config.sequences), "scans": config.scans, "seed": config.seed,
             "scanner": asdict(config.scanner), "image_hw": list(config.image_hw), "step_m": config.step_m,
