@@ -3,15 +3,27 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Union
+
+from .recipe.paths import format_path
+
+#: A place in a recipe as its keys and list indices: ``("model", "fusion", "levels", 0, "grid_stride")``.
+RecipePath = tuple[Union[str, int], ...]
 
 
 @dataclass(frozen=True)
 class Problem:
-    """One thing wrong with a recipe or plugin, located by a dotted recipe path."""
+    """One thing wrong with a recipe or plugin, located by a recipe path (keys and indices), or by a
+    label such as ``--set`` for what is not in the recipe; the path is formatted once, here."""
 
-    path: str
+    at: RecipePath | str
     message: str
     hint: str = ""
+
+    @property
+    def path(self) -> str:
+        """The location as users write it: ``model.fusion.levels[0].grid_stride``."""
+        return self.at if isinstance(self.at, str) else format_path(self.at)
 
     def __str__(self) -> str:
         text = f"{self.path}: {self.message}" if self.path else self.message

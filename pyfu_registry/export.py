@@ -258,7 +258,7 @@ def _diagnose(graph: ExportGraph, plan: GraphPlan, args: tuple[torch.Tensor, ...
             _torch_onnx_export(model.get_submodule(path), seen[path], None, None, None, False, dynamic_batch=False)
         except Exception as plugin_error:  # noqa: BLE001
             return PluginError(
-                f"{plugin.info.kind} plugin {plugin.info.qualified_name!r} ({plugin.path}) cannot be exported to "
+                f"{plugin.info.kind} plugin {plugin.info.qualified_name!r} ({plugin.where}) cannot be exported to "
                 f"ONNX: {failing_operation(plugin_error)}")
     return ExportError(f"the PyFu model cannot be exported to ONNX (every plugin module exports alone; the "
                        f"failure is in the core modules around them): {failing_operation(error)}")

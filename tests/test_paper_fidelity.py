@@ -8,6 +8,7 @@ from pathlib import Path
 import torch
 
 from pyfu_registry import build_model, load_recipe, validate_recipe
+from pyfu_registry.graph.summary import graph_nodes
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "recipes" / "paper"
@@ -21,7 +22,7 @@ def test_late_fusion_baseline_is_one_module() -> None:
     # Primary: the lidar decoder's final features; secondary: the camera's final features.
     assert module.primary == plan.lidar_spec.final and not module.primary_on_grid
     assert module.secondary == plan.camera_spec.final and module.secondary_is_camera
-    assert [n.name for n in plan.nodes if n.name.startswith("late_fusion")] == ["late_fusion.camera"]
+    assert [n.name for n in graph_nodes(plan) if n.name.startswith("late_fusion")] == ["late_fusion.camera"]
 
 
 def test_pfh_keeps_two_late_fusion_modules() -> None:

@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{info.kind} {info.qualified_name} {info.version} ({info.module})")
         print(f"params: {json.dumps(report.params)}")
+        print(f"input: {report.input}")
         if note:
             print(f"name: {note}")
         for result in report.results:

@@ -32,13 +32,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _validate(args: argparse.Namespace) -> int:
     from ..graph import validate_recipe
+    from ..graph.summary import graph_nodes
 
     recipe = recipe_from_args(args)
     plan = validate_recipe(recipe)
+    nodes = len(graph_nodes(plan))
     if args.json:
-        print_json({"recipe": recipe.name, "valid": True, "variant": plan.variant, "nodes": len(plan.nodes)})
+        print_json({"recipe": recipe.name, "valid": True, "variant": plan.variant, "nodes": nodes})
     else:
-        print(f"ok: recipe {recipe.name!r} is valid ({plan.variant}, {len(plan.nodes)} graph nodes)")
+        print(f"ok: recipe {recipe.name!r} is valid ({plan.variant}, {nodes} graph nodes)")
     return 0
 
 

@@ -20,7 +20,7 @@ from ..interfaces import KINDS, Plugin, PluginParams
 from ..registry import PluginInfo
 from ..specs import Size
 from .checks import CHECKS, Check, PromiseBroken, Subject
-from .inputs import REFERENCE_SIZES, default_input_spec
+from .inputs import REFERENCE_SIZES, default_input_spec, input_summary
 from .report import CheckResult, ConformanceReport
 from .select import select_plugins
 
@@ -55,7 +55,11 @@ def make_subject(
     try:
         parsed = instance.parse_params(raw)
     except ValidationError as error:
-        raise PluginError(f"{label}: invalid parameters {dict(raw) if isinstance(raw, Mapping) else raw}: {error}") from None
+        from ..recipe.loader import param_problems
+
+        problems = "; ".join(str(p) for p in param_problems(error, instance.Params, ("params",)))
+        raise PluginError(f"{label}: invalid parameters {dict(raw) if isinstance(raw, Mapping) else raw}: "
+                          f"{problems}") from None
     chosen = tuple((int(h), int(w)) for h, w in (sizes or REFERENCE_SIZES))
     if not chosen or min(min(s) for s in chosen) < 1:
         raise PluginError(f"{label}: conformance sizes must be positive (h, w) pairs, got {sizes}")
@@ -75,7 +79,8 @@ def run_checks(
     """
     subject = make_subject(plugin_info_or_plugin, params, sizes=sizes)
     results = tuple(check(subject) for check in checks_for(subject.kind, checks))
-    return ConformanceReport(subject.label, subject.kind, subject.params.model_dump(mode="json"), results)
+    return ConformanceReport(subject.label, subject.kind, subject.params.model_dump(mode="json"), results,
+                             input_summary(subject.input_spec, subject.sizes))
 
 
 def _unwrap(plugin: PluginLike) -> tuple[str, Plugin]:

@@ -40,6 +40,19 @@ def default_input_spec(kind: str) -> InputSpec:
     raise ValueError(f"unknown plugin kind {kind!r}")
 
 
+def input_summary(input_spec: InputSpec, sizes: tuple[Size, ...]) -> str:
+    """The input the checks feed, in words (``pyfu check-plugin`` prints it before the results)."""
+    cases = " and ".join(describe_input(input_spec, size) for size in sizes)
+    if isinstance(input_spec, BackboneInput):
+        return f"{input_spec.channels}-channel image, num_classes {input_spec.num_classes}; {cases}"
+    if isinstance(input_spec, FusionBlockInput):
+        total, secondary = input_spec.features.channels, input_spec.out_channels
+        return (f"{input_spec.features}: channels 0-{total - secondary - 1} primary, {total - secondary}-{total - 1} "
+                f"aligned secondary; expected output {input_spec.expected_output()}; {cases}")
+    levels = ", ".join(str(level) for level in input_spec.pyramid)
+    return f"PFB levels {levels}; {cases}"
+
+
 def input_specs(input_spec: InputSpec) -> list[FeatureSpec]:
     """The input tensors as feature specs relative to the reference size."""
     if isinstance(input_spec, BackboneInput):

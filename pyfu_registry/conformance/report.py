@@ -33,6 +33,8 @@ class ConformanceReport:
     kind: str
     params: dict[str, Any]
     results: tuple[CheckResult, ...] = field(default_factory=tuple)
+    #: The input the checks fed the plugin, in words (spec and reference sizes).
+    input: str = ""
 
     @property
     def passed(self) -> bool:
@@ -62,6 +64,6 @@ class ConformanceReport:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (``pyfu check-plugin --json``)."""
         return {
-            "plugin": self.plugin, "kind": self.kind, "params": self.params, "passed": self.passed,
+            "plugin": self.plugin, "kind": self.kind, "params": self.params, "input": self.input, "passed": self.passed,
             "results": [asdict(r) for r in self.results],
         }

@@ -27,19 +27,20 @@ def _build(plan: GraphPlan, resolved: ResolvedPlugin, input_spec: object, spec: 
     """The plugin's module, guarded against its declared ``spec`` (over ``reference``, else its input)."""
     module = resolved.info.plugin.build(resolved.params, input_spec)  # type: ignore[attr-defined]
     if not isinstance(module, nn.Module):
-        raise PluginError(f"{resolved.info.qualified_name} ({resolved.path}): build() returned "
+        raise PluginError(f"{resolved.info.qualified_name} ({resolved.where}): build() returned "
                           f"{type(module).__name__}, not a torch.nn.Module")
-    guard = ContractGuard(resolved.info.kind, resolved.info.qualified_name, resolved.path, spec,
+    guard = ContractGuard(resolved.info.kind, resolved.info.qualified_name, resolved.where, spec,
                           plan.recipe.model.guard, reference, input_name)
     return attach_guard(module, guard)
 
 
 def _fusion_module(plan: GraphPlan, module: FusionModulePlan) -> FusionModule:
+    """The plan's fusion module with its block built; ``grid_index`` picks its pooled mapping."""
     block = _build(plan, module.block, module.block_input, module.block_input.expected_output(), "crop", plan.crop.size)
     return FusionModule(
-        block=block, crop=plan.crop, grid_stride=module.grid_stride,
+        block=block, crop=plan.crop, grid_stride=module.grid_stride, grid_index=plan.grids.index(module.grid_stride),
         secondary_channels=module.secondary.channels, channels=module.channels,
-        primary_stride=None if module.primary_on_grid else module.primary.stride,
+        primary_stride=module.primary.stride, primary_on_grid=module.primary_on_grid,
         secondary_stride=module.secondary.stride, secondary_is_camera=module.secondary_is_camera,
     )
 
@@ -71,7 +72,8 @@ def assemble(plan: GraphPlan, load_checkpoints: bool = True) -> PyFuModel:
             pfb = PyramidFusionBackbone([_fusion_module(plan, m) for m in plan.levels], plan.levels[0].channels)
             head = _build(plan, plan.head, plan.head_input, plan.head_spec, "crop", plan.crop.size)
         late = [_fusion_module(plan, m) for m in plan.late]
-        fusion_network = FusionNetwork(plan.crop, pfb, head, late, plan.classifier_input.channels, plan.num_classes)
+        fusion_network = FusionNetwork(plan.crop, plan.grids, pfb, head, late, plan.classifier_input.channels,
+                                       plan.num_classes)
     model = PyFuModel(lidar, camera, fusion_network, plan.crop, plan.variant)
     if load_checkpoints:
         _load_checkpoint(model, model_config.checkpoint, "model", strict=True)

@@ -19,24 +19,25 @@ class FusionModule(nn.Module):
     """Paper Fig. 3: bring both inputs onto the crop grid, align the secondary one with an IRB,
     concatenate (primary first) and apply the recipe's fusion block.
 
-    The primary input is range-view features (cropped and bilinearly resampled) or already on
-    the grid; the secondary is camera features (sampled through the projection mapping) or
+    The primary input is range-view features at ``primary_stride`` (cropped and bilinearly
+    resampled) or, with ``primary_on_grid``, already on the output grid; the secondary is camera features (sampled through the projection mapping) or
     range-view features (cropped and resampled, no transformation). The aligning IRB expands
     4x its *output* channels (the paper does not say; 4x the wider side would give 8192 hidden
     channels at PSPNet's 2048-channel tap, 18.6 M parameters for one PFB level).
     """
 
-    def __init__(self, block: nn.Module, crop: Crop, grid_stride: Stride, secondary_channels: int, channels: int,
-                 primary_stride: Stride | None, secondary_stride: Stride, secondary_is_camera: bool) -> None:
+    def __init__(self, block: nn.Module, crop: Crop, grid_stride: Stride, grid_index: int, secondary_channels: int,
+                 channels: int, primary_stride: Stride, primary_on_grid: bool, secondary_stride: Stride,
+                 secondary_is_camera: bool) -> None:
         super().__init__()
-        self.crop, self.grid_stride = crop, tuple(grid_stride)
-        self.primary_stride, self.secondary_stride = primary_stride, tuple(secondary_stride)
-        self.secondary_is_camera = secondary_is_camera
+        self.crop, self.grid_stride, self.grid_index = crop, tuple(grid_stride), grid_index
+        self.primary_stride, self.primary_on_grid = tuple(primary_stride), primary_on_grid
+        self.secondary_stride, self.secondary_is_camera = tuple(secondary_stride), secondary_is_camera
         self.align = InvertedResidual(secondary_channels, channels, expand_from="output")
         self.block = block
 
     def forward(self, primary: torch.Tensor, secondary: torch.Tensor, mapping: torch.Tensor | None) -> torch.Tensor:
-        if self.primary_stride is not None:
+        if not self.primary_on_grid:
             primary = resample_to_crop(primary, self.primary_stride, self.crop, self.grid_stride)
         if self.secondary_is_camera:
             assert mapping is not None, "camera fusion needs the projection mapping"
@@ -55,43 +56,43 @@ class PyramidFusionBackbone(nn.Module):
         self.outputs = nn.ModuleList(ConvNormAct(channels, channels, 3) for _ in modules)
 
     def forward(self, lidar_taps: tuple[torch.Tensor, ...], camera_taps: tuple[torch.Tensor, ...],
-                mappings: dict[Stride, torch.Tensor]) -> list[torch.Tensor]:
-        fused = [m(lidar_taps[k], camera_taps[k], mappings[m.grid_stride]) for k, m in enumerate(self.fusion_modules)]
+                mappings: list[torch.Tensor]) -> list[torch.Tensor]:
+        fused = [m(lidar_taps[k], camera_taps[k], mappings[m.grid_index]) for k, m in enumerate(self.fusion_modules)]
         return two_way_aggregate(fused, fused, self.outputs)
 
 
 class FusionNetwork(nn.Module):
     """Everything trained in the fusion stage: PFB (optional), head, late fusion, classifier.
 
-    Returns class logits at stride (1, 1) of the overlap crop.
+    Returns class logits at stride (1, 1) of the overlap crop. ``grids`` are the plan's distinct
+    module grids; each module reads its pooled mapping by its ``grid_index``.
     """
 
-    def __init__(self, crop: Crop, pfb: PyramidFusionBackbone | None, head: nn.Module | None,
-                 late_fusion: list[FusionModule], classifier_channels: int, num_classes: int) -> None:
+    def __init__(self, crop: Crop, grids: tuple[Stride, ...], pfb: PyramidFusionBackbone | None,
+                 head: nn.Module | None, late_fusion: list[FusionModule], classifier_channels: int,
+                 num_classes: int) -> None:
         super().__init__()
-        self.crop = crop
+        self.crop, self.grids = crop, tuple(tuple(g) for g in grids)
         self.pfb, self.head = pfb, head
         self.late_fusion = nn.ModuleList(late_fusion)
         self.classifier = nn.Conv2d(classifier_channels, num_classes, 1)
-        grids = [m.grid_stride for m in (pfb.fusion_modules if pfb else [])] + [m.grid_stride for m in late_fusion]
-        self.grids: tuple[Stride, ...] = tuple(dict.fromkeys(grids))
 
-    def pool_mappings(self, mapping: torch.Tensor) -> dict[Stride, torch.Tensor]:
-        """The stride-(1,1) mapping pooled once to every grid the modules use."""
-        return {g: pool_mapping(mapping, g) for g in self.grids}
+    def pool_mappings(self, mapping: torch.Tensor) -> list[torch.Tensor]:
+        """The stride-(1,1) mapping pooled once to every grid the modules use (in ``grids`` order)."""
+        return [pool_mapping(mapping, g) for g in self.grids]
 
     def pyramid_backbone(self, lidar: BackboneFeatures, camera: BackboneFeatures,
-                         mappings: dict[Stride, torch.Tensor]) -> list[torch.Tensor] | None:
+                         mappings: list[torch.Tensor]) -> list[torch.Tensor] | None:
         """PFB: the fused multi-scale levels (None without a PFB)."""
         return None if self.pfb is None else self.pfb(lidar.pyramid, camera.pyramid, mappings)
 
     def pyramid_head(self, levels: list[torch.Tensor] | None, lidar: BackboneFeatures, camera: BackboneFeatures,
-                     mappings: dict[Stride, torch.Tensor]) -> torch.Tensor:
+                     mappings: list[torch.Tensor]) -> torch.Tensor:
         """PFH: head over the levels, two late-fusion modules (camera final, then lidar final), classifier;
         without a PFB (the LF baseline) one module fuses the lidar decoder's features with the camera's."""
         features = lidar.final if levels is None else self.head(levels)
         for module, secondary in zip(self.late_fusion, (camera.final, lidar.final)):
-            features = module(features, secondary, mappings[module.grid_stride])
+            features = module(features, secondary, mappings[module.grid_index])
         logits = self.classifier(features)
         return F.interpolate(logits, size=self.crop.size, mode="bilinear", align_corners=False)
 

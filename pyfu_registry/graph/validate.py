@@ -1,8 +1,9 @@
 """Static validation: propagate specs through the PyFu graph before any weight exists.
 
-The result is a :class:`GraphPlan`: every plugin resolved with parsed parameters, every
-edge's spec, and a node list for ``pyfu graph``. Problems are collected (not raised one by
-one) and reported together, each naming its recipe path and the two sides that disagree.
+The result is a :class:`GraphPlan`: every plugin resolved with parsed parameters and every
+edge's spec. Problems are collected (not raised one by one) and reported together, each naming
+its recipe path (kept as keys and indices, formatted once in :class:`~pyfu_registry.errors.Problem`)
+and the two sides that disagree.
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ from pydantic import ValidationError
 
 from ..contracts import spec_breaches
 from ..data.config import DATASET_NUM_CLASSES
-from ..errors import PluginError, Problem, PyfuError, RecipeError, SpecError
+from ..errors import PluginError, Problem, PyfuError, RecipeError, RecipePath, SpecError
+from ..recipe.paths import format_path
 from ..interfaces import KINDS, PluginParams
-from ..recipe.loader import problems_from_validation
-from ..recipe.schema import LateFusionConfig, PluginRef, Recipe
+from ..recipe.loader import param_problems
+from ..recipe.schema import FusionConfig, LateFusionConfig, PluginRef, Recipe
 from ..registry import PluginInfo, Registry, get_registry
 from ..specs import (BackboneInput, BackboneSpec, Crop, FeatureSpec, FusionBlockInput, GraphInput, HeadInput,
                      HeadSpec, Stride)
@@ -26,17 +28,27 @@ from ..specs import (BackboneInput, BackboneSpec, Crop, FeatureSpec, FusionBlock
 class ResolvedPlugin:
     """A recipe's plugin reference, resolved: where it was named, the plugin, its parameters."""
 
-    path: str
+    path: RecipePath
     info: PluginInfo
     params: PluginParams
+
+    @property
+    def where(self) -> str:
+        """The recipe path as users write it, for messages."""
+        return format_path(self.path)
 
 
 @dataclass(frozen=True)
 class FusionModulePlan:
-    """One fusion module: primary range-view input, secondary input, block, output grid."""
+    """One fusion module: primary range-view input, secondary input, block, output grid.
+
+    ``primary_on_grid``: the primary input is already on the output grid (a PFB head's or the
+    previous late-fusion module's features); otherwise it is cropped and resampled from
+    ``primary.stride``.
+    """
 
     name: str
-    path: str
+    path: RecipePath
     primary: FeatureSpec
     primary_on_grid: bool
     secondary: FeatureSpec
@@ -45,19 +57,6 @@ class FusionModulePlan:
     grid_stride: Stride
     block: ResolvedPlugin
     block_input: FusionBlockInput
-
-
-@dataclass(frozen=True)
-class Node:
-    """A node of the graph for display: its outputs' specs on a reference grid."""
-
-    name: str
-    path: str
-    plugin: str | None
-    grid: str  # "range", "camera" or "crop": what the strides are relative to
-    inputs: tuple[str, ...]
-    outputs: dict[str, FeatureSpec]
-    module: str = ""  # attribute path of the node's module in PyFuModel (for parameter counts)
 
 
 @dataclass
@@ -79,7 +78,6 @@ class GraphPlan:
     head_spec: HeadSpec | None = None
     late: list[FusionModulePlan] = field(default_factory=list)
     classifier_input: FeatureSpec | None = None
-    nodes: list[Node] = field(default_factory=list)
 
     @property
     def variant(self) -> str:
@@ -92,6 +90,11 @@ class GraphPlan:
     def crop(self) -> Crop:
         return self.graph_input.crop
 
+    @property
+    def grids(self) -> tuple[Stride, ...]:
+        """The distinct output grids of the fusion modules, PFB levels first: one pooled mapping each."""
+        return tuple(dict.fromkeys(m.grid_stride for m in (*self.levels, *self.late)))
+
 
 class _Validator:
     """Collects problems while walking the graph; one instance per validation."""
@@ -101,25 +104,24 @@ class _Validator:
         self.registry = registry
         self.problems: list[Problem] = []
 
-    def problem(self, path: str, message: str, hint: str = "") -> None:
+    def problem(self, path: RecipePath, message: str, hint: str = "") -> None:
         self.problems.append(Problem(path, message, hint))
 
-    def resolve(self, kind: str, ref: PluginRef, path: str) -> ResolvedPlugin | None:
+    def resolve(self, kind: str, ref: PluginRef, path: RecipePath) -> ResolvedPlugin | None:
         try:
             info = self.registry.get(kind, ref.name)
         except PluginError as error:
             others = [k for k in KINDS if k != kind and ref.name.rpartition(":")[2] in self.registry.names(k)]
             hint = f"{ref.name!r} is a {others[0]}, not a {kind}" if others else ""
-            self.problem(f"{path}.name", str(error), hint)
+            self.problem((*path, "name"), str(error), hint)
             return None
         try:
             params = info.plugin.parse_params(ref.params)
         except ValidationError as error:
-            for p in problems_from_validation(error, prefix=(*path.split("."), "params"), model=info.plugin.Params):
+            for p in param_problems(error, info.plugin.Params, prefix=(*path, "params")):
                 message, _, suggestion = p.message.partition("; did you mean ")
-                message = message.replace("unknown key (not part of the recipe schema)", "unknown option")
                 suggestion = f"; did you mean {suggestion}" if suggestion else ""
-                self.problem(p.path, f"{message} of plugin {info.qualified_name}{suggestion}",
+                self.problem(p.at, f"{message} of plugin {info.qualified_name}{suggestion}",
                              f"see `pyfu plugins show {self.registry_name(info)}` for its options")
             return None
         return ResolvedPlugin(path, info, params)
@@ -148,11 +150,11 @@ class _Validator:
         return None if breaches else spec
 
 
-def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, primary_on_grid: bool,
-                   secondary: FeatureSpec, secondary_is_camera: bool, channels: int, grid: Stride,
-                   block_ref: PluginRef, block_path: str) -> FusionModulePlan | None:
+def _fusion_module(v: _Validator, name: str, path: RecipePath, primary: FeatureSpec, secondary: FeatureSpec,
+                   channels: int, grid: Stride, block_ref: PluginRef, *, primary_on_grid: bool,
+                   secondary_is_camera: bool) -> FusionModulePlan | None:
     """Plan one fusion module: concat(primary, aligned secondary) -> block -> ``channels``."""
-    block = v.resolve("fusion_block", block_ref, block_path)
+    block = v.resolve("fusion_block", block_ref, (*path, "block"))
     if block is None:
         return None
     block_input = FusionBlockInput(FeatureSpec(primary.channels + channels, grid), channels)
@@ -162,15 +164,11 @@ def _fusion_module(v: _Validator, name: str, path: str, primary: FeatureSpec, pr
                             block, block_input)
 
 
-def _check_grids(v: _Validator, recipe: Recipe, lidar_spec: BackboneSpec) -> list[Stride]:
-    fusion = recipe.model.fusion
-    assert fusion is not None
-    grids = [tuple(level.grid_stride) for level in fusion.levels]
-    for k, grid in enumerate(grids):
-        path = f"model.fusion.levels[{k}].grid_stride"
-        if min(grid) < 1:
-            v.problem(path, f"strides must be positive, got {list(grid)}")
-            continue
+def _check_grids(v: _Validator, fusion: FusionConfig, lidar_spec: BackboneSpec) -> list[Stride]:
+    """Each level's output grid: no coarser than its lidar tap, a multiple of the finer level's."""
+    grids: list[Stride] = [tuple(level.grid_stride) for level in fusion.levels]  # type: ignore[misc]
+    for k, grid in enumerate(grids):  # positive by the schema
+        path = ("model", "fusion", "levels", k, "grid_stride")
         if k < len(lidar_spec.pyramid):
             tap = lidar_spec.pyramid[k]
             if grid[0] > tap.stride[0] or grid[1] > tap.stride[1]:
@@ -182,7 +180,7 @@ def _check_grids(v: _Validator, recipe: Recipe, lidar_spec: BackboneSpec) -> lis
             if any(g < p or g % p for g, p in zip(grid, prev)):
                 v.problem(path, f"grid stride {list(grid)} must be a multiple (per axis) of level {k - 1}'s "
                                 f"{list(prev)}: levels go from fine to coarse for the two-way aggregation")
-    return grids  # type: ignore[return-value]
+    return grids
 
 
 def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPlan:
@@ -194,32 +192,32 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     graph_input = GraphInput((data.range_image.height, data.range_image.width),
                              (data.camera_image.height, data.camera_image.width), crop)
     if not crop.fits(graph_input.range_hw):
-        v.problem("data.overlap", f"overlap crop {crop.height}x{crop.width} at ({crop.top}, {crop.left}) does not fit "
+        v.problem(("data", "overlap"), f"overlap crop {crop.height}x{crop.width} at ({crop.top}, {crop.left}) does not fit "
                                   f"the {graph_input.range_hw[0]}x{graph_input.range_hw[1]} range image (data.range_image)")
     expected_classes = DATASET_NUM_CLASSES.get(data.dataset)
     if expected_classes is not None and model.num_classes != expected_classes:
-        v.problem("model.num_classes", f"{model.num_classes} classes, but data set {data.dataset!r} (data.dataset) "
+        v.problem(("model", "num_classes"), f"{model.num_classes} classes, but data set {data.dataset!r} (data.dataset) "
                                        f"has {expected_classes} (ignore class included)")
 
-    lidar = v.resolve("lidar_backbone", model.lidar_backbone, "model.lidar_backbone")
+    lidar = v.resolve("lidar_backbone", model.lidar_backbone, ("model", "lidar_backbone"))
     lidar_input = BackboneInput(graph_input.range_channels, model.num_classes)
     lidar_spec = v.spec(lidar, lidar_input) if lidar else None
 
     camera = camera_input = camera_spec = None
     if model.camera_backbone is not None:
-        camera = v.resolve("camera_backbone", model.camera_backbone, "model.camera_backbone")
+        camera = v.resolve("camera_backbone", model.camera_backbone, ("model", "camera_backbone"))
         camera_input = BackboneInput(graph_input.camera_channels, model.camera_backbone.num_classes or model.num_classes)
         camera_spec = v.spec(camera, camera_input) if camera else None
 
     needs_camera = model.fusion is not None or model.late_fusion is not None
     if needs_camera and model.camera_backbone is None:
-        v.problem("model.camera_backbone", "missing: model.fusion and model.late_fusion fuse camera features",
+        v.problem(("model", "camera_backbone"), "missing: model.fusion and model.late_fusion fuse camera features",
                   "name a camera backbone, or remove model.fusion / model.late_fusion for a lidar-only model")
     if model.fusion is not None and model.head is None:
-        v.problem("model.head", "missing: the Pyramid Fusion Backbone (model.fusion) needs a head",
+        v.problem(("model", "head"), "missing: the Pyramid Fusion Backbone (model.fusion) needs a head",
                   "use head: {name: pyramid_fusion} or {name: lidar_semantic}")
     if model.head is not None and model.fusion is None:
-        v.problem("model.head", "a head aggregates the Pyramid Fusion Backbone's levels, but model.fusion is absent")
+        v.problem(("model", "head"), "a head aggregates the Pyramid Fusion Backbone's levels, but model.fusion is absent")
 
     plan = None
     if isinstance(lidar_spec, BackboneSpec) and lidar is not None:
@@ -233,12 +231,12 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
     _check_backbone_classes(v, recipe)
     _check_train(v, recipe)
     if model.late_fusion is not None and model.late_fusion.grid_stride is not None and model.fusion is not None:
-        v.problem("model.late_fusion.grid_stride", "is used only for late fusion alone: with model.fusion the "
+        v.problem(("model", "late_fusion", "grid_stride"), "is used only for late fusion alone: with model.fusion the "
                                                    "late-fusion modules work on the finest PFB level's grid",
                   "remove model.late_fusion.grid_stride, or set model.fusion.levels[0].grid_stride")
     if v.problems or plan is None:
-        raise RecipeError(v.problems or [Problem("model", "the graph could not be planned")], recipe.label)
-    plan.nodes = graph_nodes(plan)
+        problems = recipe.annotate_origins(v.problems) or [Problem(("model",), "the graph could not be planned")]
+        raise RecipeError(problems, recipe.label)
     return plan
 
 
@@ -254,22 +252,22 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
         levels = len(fusion.levels)
         for side, spec in (("model.lidar_backbone", lidar_spec), ("model.camera_backbone", camera_spec)):
             if len(spec.pyramid) < levels:
-                v.problem("model.fusion.levels", f"{levels} levels, but {side} provides only {len(spec.pyramid)} "
+                v.problem(("model", "fusion", "levels"), f"{levels} levels, but {side} provides only {len(spec.pyramid)} "
                                                  f"pyramid taps ({', '.join(map(str, spec.pyramid))})")
         if levels < 1:
-            v.problem("model.fusion.levels", "the Pyramid Fusion Backbone needs at least one level")
+            v.problem(("model", "fusion", "levels"), "the Pyramid Fusion Backbone needs at least one level")
         if v.problems:
             return
-        grids = _check_grids(v, plan.recipe, lidar_spec)
+        grids = _check_grids(v, fusion, lidar_spec)
         for k, (level, grid) in enumerate(zip(fusion.levels, grids)):
-            module = _fusion_module(v, f"pfb.level{k}", f"model.fusion.levels[{k}]", lidar_spec.pyramid[k], False,
-                                    camera_spec.pyramid[k], True, fusion.channels, grid, level.block,
-                                    f"model.fusion.levels[{k}].block")
+            module = _fusion_module(v, f"pfb.level{k}", ("model", "fusion", "levels", k), lidar_spec.pyramid[k],
+                                    camera_spec.pyramid[k], fusion.channels, grid, level.block,
+                                    primary_on_grid=False, secondary_is_camera=True)
             if module:
                 plan.levels.append(module)
         if len(plan.levels) != levels or model.head is None:
             return
-        head = v.resolve("head", model.head, "model.head")
+        head = v.resolve("head", model.head, ("model", "head"))
         if head is None:
             return
         plan.head = head
@@ -281,7 +279,7 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
         features, finest = head_spec.features, grids[0]
         if not head_spec.late_fusion:
             if model.late_fusion is not None:
-                v.problem("model.late_fusion", f"is configured, but head {head.info.qualified_name} does not "
+                v.problem(("model", "late_fusion"), f"is configured, but head {head.info.qualified_name} does not "
                                                "request late fusion", "remove model.late_fusion (set it to null)")
             plan.classifier_input = features
             return
@@ -291,15 +289,16 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
         finest = tuple(late.grid_stride or lidar_spec.final.stride)  # type: ignore[assignment]
         features = lidar_spec.final
     assert features is not None and finest is not None
-    first = _fusion_module(v, "late_fusion.camera", "model.late_fusion", features, model.fusion is not None,
-                           camera_spec.final, True, channels, finest, late.block, "model.late_fusion.block")
+    first = _fusion_module(v, "late_fusion.camera", ("model", "late_fusion"), features, camera_spec.final, channels,
+                           finest, late.block, primary_on_grid=model.fusion is not None, secondary_is_camera=True)
     if model.fusion is None:  # LF baseline (paper Table I): one module, lidar final + camera final
         if first:
             plan.late = [first]
             plan.classifier_input = FeatureSpec(channels, finest)
         return
-    second = _fusion_module(v, "late_fusion.lidar", "model.late_fusion", FeatureSpec(channels, finest), True,
-                            lidar_spec.final, False, channels, finest, late.block, "model.late_fusion.block")
+    second = _fusion_module(v, "late_fusion.lidar", ("model", "late_fusion"), FeatureSpec(channels, finest),
+                            lidar_spec.final, channels, finest, late.block, primary_on_grid=True,
+                            secondary_is_camera=False)
     if first and second:
         plan.late = [first, second]
         plan.classifier_input = FeatureSpec(channels, finest)
@@ -310,17 +309,17 @@ def _resolve_remaining(v: _Validator, recipe: Recipe) -> None:
     reference (names and parameters), so one run reports all of them."""
     model = recipe.model
     for k, level in enumerate(model.fusion.levels if model.fusion else []):
-        v.resolve("fusion_block", level.block, f"model.fusion.levels[{k}].block")
+        v.resolve("fusion_block", level.block, ("model", "fusion", "levels", k, "block"))
     if model.head is not None:
-        v.resolve("head", model.head, "model.head")
+        v.resolve("head", model.head, ("model", "head"))
     if model.late_fusion is not None:
-        v.resolve("fusion_block", model.late_fusion.block, "model.late_fusion.block")
+        v.resolve("fusion_block", model.late_fusion.block, ("model", "late_fusion", "block"))
 
 
 def _check_stages(v: _Validator, recipe: Recipe) -> None:
     model = recipe.model
     for i, stage in enumerate(recipe.train.stages):
-        path = f"train.stages[{i}]"
+        path = ("train", "stages", i)
         if stage.name == "camera" and model.camera_backbone is None:
             v.problem(path, "a camera stage needs model.camera_backbone")
         if stage.name == "fusion" and model.fusion is None and model.late_fusion is None:
@@ -332,8 +331,8 @@ def _camera_label_classes(v: _Validator, recipe: Recipe) -> int | None:
     from ..data.label_config import load_label_config  # only recipes with a camera stage need it
 
     data = recipe.data
-    name, path = ("cityscapes", "data.camera_root") if data.camera_root else \
-        (data.label_config or data.dataset, "data.label_config" if data.label_config else "data.dataset")
+    name, path = ("cityscapes", ("data", "camera_root")) if data.camera_root else \
+        (data.label_config or data.dataset, ("data", "label_config" if data.label_config else "dataset"))
     try:
         return load_label_config(name).num_classes
     except PyfuError as error:
@@ -347,7 +346,7 @@ def _check_backbone_classes(v: _Validator, recipe: Recipe) -> None:
     model = recipe.model
     lidar_classes = model.lidar_backbone.num_classes
     if lidar_classes is not None and lidar_classes != model.num_classes:
-        v.problem("model.lidar_backbone.num_classes", f"{lidar_classes} classes, but the lidar backbone trains on the "
+        v.problem(("model", "lidar_backbone", "num_classes"), f"{lidar_classes} classes, but the lidar backbone trains on the "
                                                       f"point labels' {model.num_classes} (model.num_classes)",
                   "remove it (the lidar backbone always uses model.num_classes) or make the two equal")
     camera = model.camera_backbone
@@ -357,7 +356,7 @@ def _check_backbone_classes(v: _Validator, recipe: Recipe) -> None:
     given = camera.num_classes or model.num_classes
     if expected is not None and given != expected:
         source = "data.camera_root (KITTI semantic)" if recipe.data.camera_root else f"data set {recipe.data.dataset!r}"
-        where = "model.camera_backbone.num_classes" if camera.num_classes else "model.num_classes"
+        where = ("model", "camera_backbone", "num_classes") if camera.num_classes else ("model", "num_classes")
         v.problem(where, f"the camera backbone would predict {given} classes, but the camera stage trains on the "
                          f"camera labels of {source}, which have {expected} (ignore class included)",
                   f"set model.camera_backbone.num_classes: {expected}")
@@ -367,44 +366,5 @@ def _check_train(v: _Validator, recipe: Recipe) -> None:
     """Training settings that cannot work together, found before any stage starts."""
     train = recipe.train
     if train.precision == "fp16" and train.device.split(":")[0] == "cpu":
-        v.problem("train.precision", "fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu",
+        v.problem(("train", "precision"), "fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu",
                   "use bf16 or fp32 on the CPU")
-
-
-def graph_nodes(plan: GraphPlan) -> list[Node]:
-    """The graph as display nodes (backbones, fusion modules, aggregation, head, late fusion)."""
-    nodes = [Node("lidar_backbone", plan.lidar.path, plan.lidar.info.qualified_name, "range", ("range_image",),
-                  _backbone_outputs(plan.lidar_spec), "lidar_backbone")]
-    if plan.camera and plan.camera_spec:
-        nodes.append(Node("camera_backbone", plan.camera.path, plan.camera.info.qualified_name, "camera",
-                          ("camera_image",), _backbone_outputs(plan.camera_spec), "camera_backbone"))
-    for k, module in enumerate(plan.levels):
-        nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
-                          (f"lidar_backbone.pyramid[{k}]", f"camera_backbone.pyramid[{k}]", "mapping"),
-                          {"fused": FeatureSpec(module.channels, module.grid_stride)},
-                          f"fusion_network.pfb.fusion_modules.{k}"))
-    if plan.levels:
-        nodes.append(Node("pfb.aggregation", "model.fusion", None, "crop",
-                          tuple(f"{m.name}.fused" for m in plan.levels),
-                          {f"level{k}": FeatureSpec(m.channels, m.grid_stride) for k, m in enumerate(plan.levels)},
-                          "fusion_network.pfb.outputs"))
-    if plan.head and plan.head_spec:
-        nodes.append(Node("head", plan.head.path, plan.head.info.qualified_name, "crop",
-                          tuple(f"pfb.aggregation.level{k}" for k in range(len(plan.levels))),
-                          {"features": plan.head_spec.features}, "fusion_network.head"))
-    previous = "head.features" if plan.head else "lidar_backbone.final"
-    for k, (module, secondary) in enumerate(zip(plan.late, ("camera_backbone.final", "lidar_backbone.final"))):
-        nodes.append(Node(module.name, module.path, module.block.info.qualified_name, "crop",
-                          (previous, secondary, "mapping"), {"fused": FeatureSpec(module.channels, module.grid_stride)},
-                          f"fusion_network.late_fusion.{k}"))
-        previous = f"{module.name}.fused"
-    if plan.classifier_input is not None:
-        nodes.append(Node("classifier", "model", None, "crop", (previous,),
-                          {"logits": FeatureSpec(plan.num_classes, (1, 1))}, "fusion_network.classifier"))
-    return nodes
-
-
-def _backbone_outputs(spec: BackboneSpec) -> dict[str, FeatureSpec]:
-    outputs = {f"pyramid[{k}]": s for k, s in enumerate(spec.pyramid)}
-    outputs.update(final=spec.final, logits=spec.logits)
-    return outputs

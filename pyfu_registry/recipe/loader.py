@@ -16,6 +16,7 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from ..errors import Problem, RecipeError
+from .origins import Origins
 from .paths import format_path, parse_path
 from .schema import Recipe, recipe_label
 
@@ -118,8 +119,9 @@ def deep_merge(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
     return merged
 
 
-def resolve_extends(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]:
-    """The recipe at ``path`` with its ``extends`` bases merged in (cycles are an error)."""
+def resolve_extends(path: Path, _chain: tuple[Path, ...] = (), origins: Origins | None = None) -> dict[str, Any]:
+    """The recipe at ``path`` with its ``extends`` bases merged in (cycles are an error); each
+    file's own keys are added to ``origins`` in the order they are applied."""
     path = path.resolve()
     if path in _chain:
         cycle = " -> ".join(str(p) for p in (*_chain, path))
@@ -135,14 +137,16 @@ def resolve_extends(path: Path, _chain: tuple[Path, ...] = ()) -> dict[str, Any]
         base_path = (path.parent / base)
         if not base_path.exists():
             raise RecipeError(Problem("extends", f"base recipe {base!r} not found (looked for {base_path})"), str(path))
-        merged = deep_merge(merged, resolve_extends(base_path, (*_chain, path)))
+        merged = deep_merge(merged, resolve_extends(base_path, (*_chain, path), origins))
     merged = deep_merge(merged, data)
+    if origins is not None:
+        origins.add(str(path), data)
     merged["name"] = data.get("name", path.stem)  # a recipe's name is its own, never its base's
     return merged
 
 
-def apply_override(data: dict[str, Any], assignment: str) -> None:
-    """Apply one ``key.path=value`` override in place; the value is parsed as YAML."""
+def apply_override(data: dict[str, Any], assignment: str) -> list[str | int]:
+    """Apply one ``key.path=value`` override in place (the value is parsed as YAML); returns the path."""
     key, sep, raw = assignment.partition("=")
     if not sep or not key.strip():
         raise RecipeError(Problem("--set", f"{assignment!r} is not of the form key.path=value"))
@@ -156,7 +160,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         nxt = parts[depth + 1]
         if isinstance(part, int):
             if not isinstance(node, list) or part >= len(node):
-                raise RecipeError(Problem(format_path(parts[: depth + 1]), f"no list item {part} to override"))
+                raise RecipeError(Problem(tuple(parts[: depth + 1]), f"no list item {part} to override"))
             node = node[part]
             continue
         if not isinstance(node, dict):
@@ -173,11 +177,12 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
         node[last] = value
     else:
         raise RecipeError(_not_a_mapping(node, parts, len(parts) - 1))
+    return parts
 
 
 def _not_a_mapping(node: Any, parts: list[str | int], depth: int) -> Problem:
     """The problem of a ``--set`` path that steps by key into a list or a plain value."""
-    where, part = format_path(parts[:depth]), parts[depth]
+    where, part = tuple(parts[:depth]), parts[depth]
     if isinstance(node, list) and isinstance(part, str) and part.isdigit():
         fixed = format_path([*parts[:depth], int(part), *parts[depth + 1:]])
         return Problem(where, f"is a list: index it with brackets, --set '{fixed}=...'")
@@ -223,29 +228,48 @@ def problems_from_validation(error: ValidationError, prefix: tuple[str | int, ..
                 message += f"; did you mean {close[0]!r}?"
         elif "input" in item and item["type"] not in ("missing",) and not isinstance(item["input"], (dict, list)):
             message = f"{message} (got {item['input']!r})"
-        problems.append(Problem(format_path((*prefix, *loc)), message))
+        problems.append(Problem((*prefix, *loc), message))
     return problems
 
 
-def load_recipe_data(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
-    """The merged raw recipe (``extends`` resolved, overrides applied), before schema checks."""
-    data = resolve_extends(Path(path))
+def param_problems(error: ValidationError, params_model: type[BaseModel], prefix: tuple[str | int, ...] = ()
+                   ) -> list[Problem]:
+    """A plugin's parameter errors in plain words: an unknown key is an "unknown option" with the
+    closest option suggested; no pydantic wording or URL."""
+    problems = []
+    for p in problems_from_validation(error, prefix=prefix, model=params_model):
+        message = p.message.replace("unknown key (not part of the recipe schema)", "unknown option")
+        problems.append(Problem(p.at, message, p.hint))
+    return problems
+
+
+def load_recipe_data(path: str | Path, overrides: list[str] | tuple[str, ...] = (),
+                     origins: Origins | None = None) -> dict[str, Any]:
+    """The merged raw recipe (``extends`` resolved, overrides applied), before schema checks;
+    ``origins`` records which file or override wrote each key."""
+    data = resolve_extends(Path(path), origins=origins)
     for assignment in overrides:
         try:
-            apply_override(data, assignment)
+            parts = apply_override(data, assignment)
         except RecipeError as error:
             raise RecipeError(error.problems, str(path)) from None
+        if origins is not None:
+            origins.add_override(assignment, parts)
     return data
 
 
 def load_recipe(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
-    """Load and schema-check a recipe; raises :class:`RecipeError` naming every bad path."""
-    data = load_recipe_data(path, overrides)
+    """Load and schema-check a recipe; raises :class:`RecipeError` naming every bad path (and the
+    base recipe or ``--set`` that wrote a bad value, where not the recipe's own file)."""
+    origins = Origins()
+    data = load_recipe_data(path, overrides, origins)
     try:
         recipe = Recipe.model_validate(data)
     except ValidationError as error:
-        raise RecipeError(problems_from_validation(error), recipe_label(path, data.get("name"))) from None
+        problems = origins.annotate(problems_from_validation(error), path)
+        raise RecipeError(problems, recipe_label(path, data.get("name"))) from None
     recipe._source_path = str(path)
+    recipe._origins = origins
     return recipe
 
 

@@ -123,6 +123,12 @@ class Recipe(Section):
     train: TrainConfig = TrainConfig()
     #: The file the recipe was loaded from ("" when built in code): messages name it first.
     _source_path: str = PrivateAttr("")
+    #: Which file (a base) or ``--set`` wrote each value (an ``Origins``; None when built in code).
+    _origins: Any = PrivateAttr(None)
+
+    def annotate_origins(self, problems: list[Any]) -> list[Any]:
+        """``problems`` with the base recipe or ``--set`` named where one wrote the bad value."""
+        return self._origins.annotate(problems, self._source_path) if self._origins is not None else problems
 
     @property
     def label(self) -> str:
