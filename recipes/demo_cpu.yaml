@@ -31,6 +31,6 @@ train:
   out_dir: runs/demo_cpu
   precision: fp32   # bf16 is ~20% faster on this kind of CPU but scored lower in the demo
   stages:
-    - {name: lidar, batch_size: 8, iterations: 400, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
-    - {name: camera, batch_size: 8, iterations: 200, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
-    - {name: fusion, batch_size: 8, iterations: 300, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: lidar, batch_size: 8, iterations: 160, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: camera, batch_size: 8, iterations: 80, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: fusion, batch_size: 8, iterations: 120, optimizer: {name: adam, lr: 0.002}, flip: 0.5}

@@ -9,4 +9,4 @@ model:
 train:
   out_dir: runs/demo_lidar_only
   stages:
-    - {name: lidar, batch_size: 8, iterations: 400, optimizer: {name: adam, lr: 0.002}, flip: 0.5}
+    - {name: lidar, batch_size: 8, iterations: 160, optimizer: {name: adam, lr: 0.002}, flip: 0.5}

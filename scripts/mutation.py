@@ -31,6 +31,9 @@ EQUIVALENT = REPO / "scripts" / "mutation_equivalent.txt"
 # The edge-case tests of tests/test_weak_spots_evaluation.py that need no training.
 EDGES = "tests/test_weak_spots_evaluation.py::test_{}"
 TRAINING = ("tests/test_train_resume.py", "tests/test_train_stages.py", "tests/test_weak_spots_training.py")
+# Freezing and checkpoint helpers by hand, in seconds: the mutation runs of freeze and checkpoint
+# use these (plus a few training-free tests) instead of the training tests, which train models.
+UNIT = "tests/test_unit_freeze_checkpoint.py"
 
 
 @dataclass(frozen=True)
@@ -69,8 +72,12 @@ TARGETS: dict[str, Target] = {
     "loader": Target("pyfu_registry/recipe/loader.py",
                      ("tests/test_recipe_loading.py", "tests/test_weak_spots_recipes.py")),
     "registry": Target("pyfu_registry/registry.py", ("tests/test_registry.py", "tests/test_weak_spots_recipes.py")),
-    "checkpoint": Target("pyfu_registry/train/checkpoint.py", TRAINING),
-    "freeze": Target("pyfu_registry/train/freeze.py", TRAINING),
+    "checkpoint": Target("pyfu_registry/train/checkpoint.py",
+                         (UNIT, "tests/test_train_resume.py::test_checkpoint_holds_only_tensors_and_primitives",
+                          "tests/test_train_resume.py::test_rng_round_trip",
+                          "tests/test_weak_spots_training.py::test_save_that_fails_halfway_keeps_the_old_checkpoint_and_no_temporary_file")),
+    "freeze": Target("pyfu_registry/train/freeze.py",
+                     (UNIT, "tests/test_train_stages.py::test_freeze_excludes_modules_from_grad_optimizer_and_train_mode")),
     "handover": Target("pyfu_registry/train/engine.py", TRAINING,
                        ("_source", "_hand_over", "_inherit", "_freeze", "_load_resume", "_skip_complete",
                         "_restore", "_epoch_loader", "_check_frozen", "ResumableSampler")),

@@ -130,3 +130,16 @@ def test_progress_line_and_a_changed_variant_reruns(tiny_root, tmp_path, monkeyp
     assert calls == ["tiny_lidar_only"]
     record = json.loads((out / "study.json").read_text())
     assert len(record["runs"]) == 1  # replaced, not duplicated
+
+
+def test_two_studies_share_a_store(tiny_root, tmp_path):
+    """``--store``: a second study's rows reuse the first study's stages (Table II after Table I)."""
+    first = write_tiny_study(tmp_path / "one", tiny_root, seeds=(0,), variants={"lidar only": {"recipe": "lidar_only.yaml"}})
+    second = write_tiny_study(tmp_path / "two", tiny_root, seeds=(0,), variants={"PyFu": {}})
+    store = tmp_path / "store"
+    assert main(["study", str(first), "--out", str(tmp_path / "out1"), "--store", str(store)]) == 0
+    assert main(["study", str(second), "--out", str(tmp_path / "out2"), "--store", str(store)]) == 0
+    one = json.loads((tmp_path / "out1" / "study.json").read_text())["runs"][0]["stages"]
+    two = json.loads((tmp_path / "out2" / "study.json").read_text())["runs"][0]["stages"]
+    assert two[0]["reused"] and two[0]["fingerprint"] == one[0]["fingerprint"]
+    assert not two[1]["reused"] and not (tmp_path / "out2" / "stages").exists()

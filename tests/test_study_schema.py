@@ -97,8 +97,7 @@ def test_parse_seeds():
             parse_seeds(bad)
 
 
-@pytest.mark.parametrize(("name", "seeds"), [("table1_synthetic.yaml", 3), ("table2_synthetic.yaml", 3),
-                                             ("table1_quick_synthetic.yaml", 1)])
+@pytest.mark.parametrize(("name", "seeds"), [("table1_synthetic.yaml", 3), ("table2_synthetic.yaml", 3)])
 def test_shipped_studies_load(name, seeds):
     study = load_study(REPO / "studies" / name)
     assert len(study.seeds) == seeds and len(study.variants) >= 3

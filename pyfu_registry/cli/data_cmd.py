@@ -16,7 +16,6 @@ import json
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from ..errors import DataError
@@ -234,6 +233,8 @@ def run_overlap(args: argparse.Namespace) -> int:
 
 def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np.ndarray:
     """Resize an RGB panel to ``width`` (nearest, rows at least ``min_row_px`` tall) and title it."""
+    import cv2  # here, not at start-up of every command
+
     h, w = image.shape[:2]
     height = max(int(round(h * width / w)), h * min_row_px)
     panel = cv2.resize(image, (width, height), interpolation=cv2.INTER_NEAREST)
@@ -243,6 +244,8 @@ def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np
 
 
 def run_render(args: argparse.Namespace) -> int:
+    import cv2  # here, not at start-up of every command
+
     from ..data._io import read_image, read_rgb, write_image_atomic
     from ..data.label_config import load_label_config
     from ..data.semantic_kitti import frame_paths, read_label, read_scan

@@ -15,6 +15,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "OUT/table.md and OUT/study.png. Rerunning continues where an interrupted study stopped.")
     parser.add_argument("study", type=Path, help="study YAML file (e.g. studies/table1_synthetic.yaml)")
     parser.add_argument("--out", type=Path, help="output folder (default: outputs/study/<study name>)")
+    parser.add_argument("--store", type=Path, metavar="DIR",
+                        help="stage store (default: OUT/stages); give two studies the same one to share their stages")
     parser.add_argument("--seeds", metavar="0,1,2", help="seeds to run instead of the study file's")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="recipe override applied to every variant last, e.g. --set train.threads=1 (repeatable)")
@@ -33,7 +35,11 @@ def _study(args: argparse.Namespace) -> int:
         from ..errors import PyfuError
 
         raise PyfuError(f"--out {out} exists and is not a folder")
-    record = run_study(study, out)
+    if args.store is not None and args.store.exists() and not args.store.is_dir():
+        from ..errors import PyfuError
+
+        raise PyfuError(f"--store {args.store} exists and is not a folder")
+    record = run_study(study, out, store=args.store)
     if args.json:
         from ._common import print_json
 

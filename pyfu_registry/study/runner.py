@@ -51,9 +51,11 @@ class StudyRunner:
     study: Study
     out: Path
     announce: Say = say
+    #: The stage store (default ``OUT/stages``); studies that share one reuse each other's stages.
+    store: Path | None = None
 
     def __post_init__(self) -> None:
-        self.store = self.out / "stages"
+        self.store = Path(self.store) if self.store is not None else self.out / "stages"
         self.json_path = self.out / "study.json"
 
     def run(self) -> StudyRecord:
@@ -117,6 +119,6 @@ class StudyRunner:
         return path
 
 
-def run_study(study: Study, out: str | Path, *, announce: Say = say) -> StudyRecord:
-    """Run ``study`` into ``out`` (see :class:`StudyRunner`)."""
-    return StudyRunner(study, Path(out), announce).run()
+def run_study(study: Study, out: str | Path, *, announce: Say = say, store: str | Path | None = None) -> StudyRecord:
+    """Run ``study`` into ``out``, its stages in ``store`` (default ``OUT/stages``; see :class:`StudyRunner`)."""
+    return StudyRunner(study, Path(out), announce, Path(store) if store is not None else None).run()
