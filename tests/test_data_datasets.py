@@ -135,6 +135,20 @@ def test_dataloader_two_workers_distributed_sampler(tiny_root):
     assert batches[0]["num_points"].shape == (2,)
 
 
+def test_workers_forked_after_opencv_ran_in_the_parent_do_not_hang(tiny_root):
+    """OpenCV's thread pool alive in the parent made a forked worker hang in its first cv2 call
+    (2 workers at full size after a 0-worker pass); the data package keeps OpenCV single-threaded."""
+    import cv2
+
+    assert cv2.getNumThreads() == 1
+    big = np.random.default_rng(0).integers(0, 255, (1200, 2400, 3), dtype=np.uint8)
+    for _ in range(3):  # parallel regions in the parent, as the main process's own loading has
+        cv2.GaussianBlur(cv2.resize(big, (1241, 376), interpolation=cv2.INTER_LINEAR), (5, 5), 0)
+    ds = build_dataset(tiny_data_config(tiny_root), "train", "fusion", {"flip": 0.5, "blur": 0.5})
+    loader = DataLoader(ds, batch_size=1, num_workers=2, collate_fn=collate, timeout=120)
+    assert sum(b["range_image"].shape[0] for b in loader) == len(ds)
+
+
 def test_unknown_label_id_named_when_read(broken_root):
     from pyfu_registry.data.semantic_kitti import read_label, write_label
 

@@ -14,6 +14,12 @@ import numpy as np
 
 from ..errors import DataError
 
+# OpenCV runs single-threaded in this process and so in every DataLoader worker forked from it. A
+# worker forked while OpenCV's thread pool is alive hangs at its first call that touches the pool
+# (seen at full size: 2 workers after a pass with 0 workers; the worker hung in cv2.setNumThreads);
+# with no pool in the parent there is nothing to inherit, and the workers are the parallelism.
+cv2.setNumThreads(1)
+
 
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:

@@ -375,7 +375,6 @@ class FusionDataset(Dataset):
                                     fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        _single_threaded_in_workers()
         fusion = self.purpose == "fusion"
         frame = _usable(self.source.load(index, image=fusion, geometry=self.per_point))
         rng = _rng() if (self.augment["flip"] or self.augment["crop"]) else None
@@ -457,18 +456,6 @@ def _per_point(proj: SphericalProjection, labels: np.ndarray, in_view: np.ndarra
         "point_in_fov": torch.from_numpy(in_view) if in_view is not None
         else torch.zeros(proj.num_points, dtype=torch.bool),
     }
-
-
-def _single_threaded_in_workers() -> None:
-    """In a DataLoader worker, keep OpenCV to one thread: workers already use the cores, and
-    OpenCV's own pool oversubscribes them (torch sets its threads to 1 there itself)."""
-    global _WORKER_THREADS_SET
-    if not _WORKER_THREADS_SET and torch.utils.data.get_worker_info() is not None:
-        cv2.setNumThreads(1)
-        _WORKER_THREADS_SET = True
-
-
-_WORKER_THREADS_SET = False
 
 
 class CameraDataset(Dataset):

@@ -31,6 +31,7 @@ import torch
 
 from ..geometry.spherical import SphericalProjection
 from ..specs import Crop
+from . import _io  # noqa: F401 - OpenCV single-threaded (see _io), also when transforms are used alone
 
 #: ImageNet statistics (RGB) for camera-image normalisation.
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
