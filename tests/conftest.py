@@ -12,6 +12,14 @@ REPO = Path(__file__).resolve().parent.parent
 RECIPES = REPO / "recipes"
 
 
+def pytest_configure(config: pytest.Config) -> None:
+    """The on-disk spec cache (``pyfu_registry.spec_cache``) in a folder of this test run, not the user's."""
+    import os
+    import tempfile
+
+    os.environ.setdefault("PYFU_CACHE_DIR", tempfile.mkdtemp(prefix="pyfu-test-cache-"))
+
+
 @pytest.fixture
 def write_recipe(tmp_path: Path):
     """Write a recipe mapping (extending the CPU demo unless told otherwise) and return its path."""

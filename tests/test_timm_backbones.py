@@ -3,6 +3,8 @@ horizontal-only rule, local weights, lazy import, and a recipe with both that tr
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
 import sys
 
@@ -100,6 +102,28 @@ def test_listing_plugins_does_not_import_timm() -> None:
             "main(['plugins', 'show', 'timm_rv']); print('timm' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "timm_camera" in out and "timm_rv" in out and out.strip().splitlines()[-1] == "False"
+
+
+def test_a_second_validation_reads_the_spec_from_the_disk_cache_without_timm(tmp_path) -> None:
+    """The timm taps are derived once per machine (timm import + meta build) and cached on disk."""
+    code = ("import sys; from pyfu_registry import load_recipe, validate_recipe; "
+            f"plan = validate_recipe(load_recipe({str(REPO / 'recipes' / 'demo_timm.yaml')!r})); "
+            "print(plan.lidar_spec, plan.camera_spec, 'timm' in sys.modules)")
+    env = {**os.environ, "PYFU_CACHE_DIR": str(tmp_path / "cache")}
+
+    def validate() -> list[str]:
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                              env=env).stdout.split()
+
+    first, second = validate(), validate()
+    assert first[-1] == "True" and second[-1] == "False"  # the second process never imported timm
+    assert first[:-1] == second[:-1]  # the same specs
+    cache = tmp_path / "cache" / "timm_specs.json"
+    entries = json.loads(cache.read_text())
+    assert len(entries) == 2 and all(json.loads(k)["timm"] == timm.__version__ for k in entries)
+    cache.write_text("{not json")  # a damaged cache is an empty one, rewritten
+    third = validate()
+    assert third == first and len(json.loads(cache.read_text())) == 2
 
 
 def test_demo_timm_recipe_trains_a_few_iterations(tiny_root, tmp_path) -> None:  # noqa: F811

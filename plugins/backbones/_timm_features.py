@@ -15,7 +15,8 @@ Two adaptations, applied on the meta device for the static side and on the CPU f
 
 The static spec comes from timm's ``feature_info`` (channels, reduction) of the model built on
 the meta device, checked by a meta-device probe forward at two odd sizes (no weights are
-allocated), cached per model and parameters.
+allocated), cached per model and parameters in memory and on disk (``$PYFU_CACHE_DIR``), so that
+validating a recipe again in a new process does not import timm.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from torch import nn
 from pyfu_registry.errors import PluginError, SpecError
 from pyfu_registry.interfaces import BackboneFeatures, PluginParams
 from pyfu_registry.layers import NormName, SemanticHead, TwoWayFPN
+from pyfu_registry.spec_cache import SpecCache, source_digest
 from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec, Stride, output_size
 
 #: Reductions of the default taps (DESIGN §5: the camera taps at strides 4, 8, 16).
@@ -298,10 +300,44 @@ def expected_stride(reduction: int, horizontal_octaves: int) -> Stride:
     return (max(reduction >> horizontal_octaves, 1), reduction)
 
 
+_SPEC_CACHE = SpecCache("timm_specs")
+
+
+def _timm_version() -> str:
+    """timm's installed version, without importing timm."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("timm")
+    except PackageNotFoundError:
+        return "absent"
+
+
 @lru_cache(maxsize=64)
 def timm_features(model: str, in_chans: int, out_indices: tuple[int, ...] | None,
                   horizontal_octaves: int) -> TimmFeatures:
-    """The static side: taps from ``feature_info``, checked by a meta-device probe (cached)."""
+    """The static side (:func:`derive_features`), cached in memory and on disk
+    (:mod:`pyfu_registry.spec_cache`), so that a later process validates without importing timm.
+    The key holds the timm and torch versions and a digest of this file; refusals are not cached."""
+    key = {"model": model, "in_chans": in_chans, "out_indices": None if out_indices is None else list(out_indices),
+           "horizontal_octaves": horizontal_octaves, "timm": _timm_version(), "torch": torch.__version__,
+           "code": source_digest(__file__)}
+    cached = _SPEC_CACHE.get(key)
+    if isinstance(cached, dict):
+        try:
+            return TimmFeatures(tuple(cached["indices"]), tuple(cached["channels"]),
+                                tuple(tuple(s) for s in cached["strides"]))  # type: ignore[arg-type]
+        except (KeyError, TypeError):
+            pass  # a damaged entry: derive it again
+    features = derive_features(model, in_chans, out_indices, horizontal_octaves)
+    _SPEC_CACHE.put(key, {"indices": list(features.indices), "channels": list(features.channels),
+                          "strides": [list(s) for s in features.strides]})
+    return features
+
+
+def derive_features(model: str, in_chans: int, out_indices: tuple[int, ...] | None,
+                    horizontal_octaves: int) -> TimmFeatures:
+    """Taps from ``feature_info``, checked by a meta-device probe (imports timm, builds on meta)."""
     table = feature_table(model, in_chans)
     indices = out_indices if out_indices is not None else default_indices(model, table)
     if indices[-1] >= len(table):
