@@ -244,3 +244,87 @@ def test_check_finite_names_the_bad_tensors() -> None:
     ck.check_finite({"a": torch.ones(2), "i": torch.tensor([1]), "x": "not a tensor"}, "ckpt")
     with pytest.raises(ck.CheckpointError, match=r"ckpt holds non-finite weights \(NaN or inf\) in 2 tensor\(s\): b, c"):
         ck.check_finite({"a": torch.ones(1), "c": torch.tensor([float("inf")]), "b": torch.tensor([float("nan")])}, "ckpt")
+
+
+def test_the_temporary_file_is_a_hidden_sibling_that_a_failed_write_removes(tmp_path, monkeypatch) -> None:
+    path = tmp_path / "stage" / "checkpoint.pt"
+    seen: list[list] = []
+    real_save = ck.torch.save
+
+    def save(obj, handle):  # while torch writes: exactly one temporary, next to the target, named for it
+        seen.append(ck.stale_temporaries(path.parent))
+        real_save(obj, handle)
+
+    monkeypatch.setattr(ck.torch, "save", save)
+    ck.save_checkpoint(path, {"model": {}})
+    assert len(seen[0]) == 1 and seen[0][0].parent == path.parent and seen[0][0].name.startswith(".checkpoint.pt.")
+    assert seen[0][0].name.endswith(".tmp") and ck.stale_temporaries(path.parent) == []
+    before = path.read_bytes()
+
+    def full_disk(obj, handle):
+        handle.write(b"partial")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(ck.torch, "save", full_disk)
+    with pytest.raises(ck.CheckpointWriteError) as error:
+        ck.save_checkpoint(path, {"model": {}})
+    assert str(error.value) == f"cannot write checkpoint {path}: No space left on device; the previous checkpoint is unchanged"
+    assert path.read_bytes() == before and ck.stale_temporaries(path.parent) == []
+    fresh = tmp_path / "other" / "checkpoint.pt"
+    with pytest.raises(ck.CheckpointWriteError, match="No space left on device; no checkpoint was written$"):
+        ck.save_checkpoint(fresh, {"model": {}})
+    assert not fresh.exists() and ck.stale_temporaries(fresh.parent) == []
+
+    def interrupted(obj, handle):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ck.torch, "save", interrupted)
+    with pytest.raises(KeyboardInterrupt):  # not turned into another error; the temporary is gone
+        ck.save_checkpoint(path, {"model": {}})
+    assert path.read_bytes() == before and ck.stale_temporaries(path.parent) == []
+
+
+def test_a_folder_that_cannot_be_made_is_a_write_error(tmp_path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with pytest.raises(ck.CheckpointWriteError) as error:
+        ck.save_checkpoint(blocker / "stage" / "checkpoint.pt", {"model": {}})
+    assert str(error.value).startswith(f"cannot write checkpoint {blocker / 'stage' / 'checkpoint.pt'}: ")
+    assert str(error.value).endswith(("Not a directory", "File exists"))
+
+
+def test_loading_refuses_pickled_objects(tmp_path) -> None:
+    path = tmp_path / "pickled.pt"
+    torch.save({"format": ck.FORMAT, "model": {}, "object": Tiny}, path)  # a class: needs pickle to load
+    with pytest.raises(ck.CheckpointError, match="cannot be read safely"):
+        ck.load_checkpoint(path)
+
+
+def test_default_sources_and_single_problems_in_messages() -> None:
+    model = Tiny()
+    with pytest.raises(ck.CheckpointError) as error:
+        ck.load_model_state(model, {"ghost": torch.zeros(1)})  # only an unexpected key
+    assert str(error.value) == ("checkpoint does not fit the model: unexpected keys (1): ghost "
+                                "(set strict_load: false in the stage to load what fits)")
+    with pytest.raises(ck.CheckpointError) as error:
+        ck.load_model_state(model, {"fusion_network.bias": torch.zeros(5)})  # only a shape mismatch
+    assert str(error.value).startswith("checkpoint does not fit the model: shape mismatch: fusion_network.bias (5,) vs (3,)")
+    with pytest.raises(ck.CheckpointError) as error:
+        ck.load_model_state(model, {"ghost": torch.zeros(1)}, required=["lidar_backbone2"])
+    assert ": missing keys (2): lidar_backbone2.bias, lidar_backbone2.weight; unexpected keys (1): ghost (set" in str(error.value)
+    with pytest.raises(ck.CheckpointError, match="^checkpoint is not a stage checkpoint: it lacks stage"):
+        ck.CheckpointRecord.from_payload({})
+    assert ck._names([f"k{i}" for i in range(9)]) == "k0, k1, k2, k3, k4, k5, k6, k7 ... (+1 more)"
+
+
+def test_non_plain_values_are_named_with_their_module() -> None:
+    from pathlib import PurePosixPath
+
+    with pytest.raises(TypeError, match=r"^checkpoint\.p is a pathlib\.PurePosixPath, not a tensor or primitive$"):
+        ck.check_plain({"p": PurePosixPath("x")})
+
+
+def test_rng_state_stores_numpy_keys_as_int64() -> None:
+    state = ck.capture_rng()
+    assert state["numpy"]["keys"].dtype == torch.int64 and state["torch"].dtype == torch.uint8
+    assert "cuda" not in state or torch.cuda.is_available()

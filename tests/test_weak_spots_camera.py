@@ -119,3 +119,81 @@ def test_projection_mapping_checks_sizes_and_crop():
     winners = proj.index_image
     valid = (winners >= 0) & in_view[np.maximum(winners, 0)]
     np.testing.assert_array_equal(mapping[2] == 1.0, valid)
+
+
+# --- what the second mutation run found ---------------------------------------------------------
+
+def test_float32_calibration_is_computed_in_float64():
+    """Matrices given in float32 (as read from some files) give the float64 result, bit for bit."""
+    from pyfu_registry.geometry.camera import project_pinhole
+
+    points = _scan(3, 2000)
+    a = 0.3  # a yaw, so that the products of the matrices round differently in float32
+    yaw = np.array([[np.cos(a), -np.sin(a), 0.0, 0.7], [np.sin(a), np.cos(a), 0.0, -0.3], [0.0, 0.0, 1.0, 0.1]])
+    tr = TR @ np.vstack([yaw, [0, 0, 0, 1]])
+    K, extrinsic = P2[:, :3], np.vstack([tr, [0, 0, 0, 1]])
+    hw = (40, 100)
+    p32, t32 = P2.astype(np.float32), extrinsic.astype(np.float32)
+    assert not np.array_equal(p32 @ t32, p32.astype(np.float64) @ t32.astype(np.float64))  # float32 rounds here
+    single = project_to_image(points, p32, tr.astype(np.float32), hw)
+    for low, high in ((single,
+                       project_to_image(points, P2.astype(np.float32).astype(np.float64),
+                                        tr.astype(np.float32).astype(np.float64), hw)),
+                      (project_pinhole(points, K.astype(np.float32), extrinsic.astype(np.float32), hw),
+                       project_pinhole(points, K.astype(np.float32).astype(np.float64),
+                                       extrinsic.astype(np.float32).astype(np.float64), hw))):
+        np.testing.assert_array_equal(low[1], high[1])
+        np.testing.assert_array_equal(low[0], high[0])
+    uv = normalise_pixels(np.array([[1.0, 3.0]], dtype=np.float32), hw)
+    assert uv.dtype == np.float64 and uv.tolist() == [[2.0 / 100 - 1.0, 6.0 / 40 - 1.0]]
+
+
+def test_view_bounds_exactly_at_the_edges_and_near_depth():
+    """v = 0 is in, v = H is out (half-open, like u); any positive depth counts, also below 1 m."""
+    P = np.array([[10.0, 0.0, 0.0, 0.0], [0.0, 10.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    identity = np.eye(4)
+    h, w = 20, 30
+    # camera-frame points (x, y, z): pixel (u, v) = (10 x / z, 10 y / z)
+    points = np.array([[1.0, 0.0, 1.0],     # v = 0: in
+                       [1.0, 2.0, 1.0],     # v = 20 = H: out
+                       [0.1, 0.1, 0.5],     # depth 0.5: in
+                       [1.0, 1.999, 1.0],   # v just below H: in
+                       [1.0, 1.0, 0.0],     # depth 0: out (division by zero, no warning)
+                       [0.0, 0.0, 0.0]])    # 0 / 0: out (no warning)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        uv, in_view = project_to_image(points, P, identity, (h, w))
+    assert in_view.tolist() == [True, False, True, True, False, False]
+    assert np.isnan(uv[~in_view]).all() and uv[2].tolist() == [2.0, 2.0]
+
+
+def test_overlap_crop_takes_any_mask_shape_and_integer_masks():
+    points = _scan(4)
+    proj = _projection(points)
+    uv, in_view = project_to_image(points, P2, TR, (40, 100))
+    expected = overlap_crop(proj, in_view)
+    assert overlap_crop(proj, in_view.reshape(-1, 1)) == expected
+    assert overlap_crop(proj, in_view.astype(np.int64)) == expected  # 0/1 integers are a mask, not indices
+    mapping = projection_mapping(proj, uv, in_view.astype(np.int64).reshape(-1, 1), expected, (40, 100))
+    np.testing.assert_array_equal(mapping, projection_mapping(proj, uv, in_view, expected, (40, 100)))
+
+
+def test_messages_are_exact():
+    points = _scan(2)
+    proj = _projection(points)
+    none = np.zeros(len(points), dtype=bool)
+    with pytest.raises(PyfuError, match="^no point of the scan projects into the camera image: no overlap crop$"):
+        overlap_crop(proj, none)
+    with pytest.raises(PyfuError, match="^no point of any scan projects into the camera image: no overlap crop$"):
+        overlap_crop_from_scans([(proj, none)])
+    uv, in_view = project_to_image(points, P2, TR, (40, 100))
+    with pytest.raises(ValueError, match="^pixels_uv and in_view need one entry per point of the projection$"):
+        projection_mapping(proj, uv[:-1], in_view, Crop(0, 0, 4, 4), (40, 100))
+
+
+def test_an_empty_scan_has_an_empty_mapping():
+    proj = _projection(np.zeros((0, 3)))
+    mapping = projection_mapping(proj, np.zeros((0, 2)), np.zeros(0, dtype=bool), Crop(0, 0, 4, 6), (40, 100))
+    assert mapping.shape == (3, 4, 6) and mapping.dtype == np.float32 and not mapping.any()

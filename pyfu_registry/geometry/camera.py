@@ -124,7 +124,7 @@ def overlap_crop_from_scans(
 def normalise_pixels(uv: np.ndarray, camera_hw: tuple[int, int]) -> np.ndarray:
     """Continuous pixel positions to ``grid_sample`` coordinates (``align_corners=False``): ``2 u / W - 1``."""
     h, w = camera_hw
-    uv = np.asarray(uv, dtype=np.float64)
+    uv = np.asarray(uv, dtype=np.float64)  # in float64, whatever the input
     return np.stack([2.0 * uv[..., 0] / w - 1.0, 2.0 * uv[..., 1] / h - 1.0], axis=-1)
 
 
