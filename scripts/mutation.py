@@ -80,10 +80,14 @@ TARGETS: dict[str, Target] = {
                           "tests/test_weak_spots_training.py::test_save_that_fails_halfway_keeps_the_old_checkpoint_and_no_temporary_file")),
     "freeze": Target("pyfu_registry/train/freeze.py",
                      (UNIT, "tests/test_train_stages.py::test_freeze_excludes_modules_from_grad_optimizer_and_train_mode")),
-    "handover": Target("pyfu_registry/train/engine.py", TRAINING,
-                       ("_source", "_hand_over", "_inherit", "_freeze", "_load_resume", "_skip_complete",
-                        "_restore", "_epoch_loader", "_check_frozen", "ResumableSampler")),
-    "selection": Target("pyfu_registry/evaluate.py", ("tests/test_train_cli.py", "tests/test_weak_spots_evaluation.py"),
+    # The hand-over and resume logic moved out of engine.py with issue 9 (handover.py, resume.py,
+    # data_feed.py's ResumableSampler); their tests train models: long budgets (--budget-s 3600).
+    "handover": Target("pyfu_registry/train/handover.py", TRAINING),
+    "resume": Target("pyfu_registry/train/resume.py", TRAINING),
+    "sampler": Target("pyfu_registry/train/data_feed.py",
+                      ("tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run",),
+                      ("ResumableSampler",)),
+    "selection": Target("pyfu_registry/inference.py", ("tests/test_train_cli.py", "tests/test_weak_spots_evaluation.py"),
                         ("projected_range", "point_in_crop", "predict_scans")),
 }
 
