@@ -62,11 +62,12 @@ PLANTS: dict[str, Plant] = {
     "crop-edge-inclusive": Plant(
         "pyfu_registry/inference.py", "(px < crop.left + crop.width)", "(px <= crop.left + crop.width)",
         (EVAL.format("constant_model_eval_without_knn_selects_crop_pixels_and_fov_points"),
-         EVAL.format("constant_model_predict_labels_are_known_exactly")),
+         EVAL.format("constant_model_predict_labels_are_known_exactly"), EVAL.format("point_in_crop_is_half_open")),
         "points one column right of the overlap crop count as inside it"),
     "farthest-point-wins": Plant(
         "pyfu_registry/inference.py", 'reduce="amin"', 'reduce="amax"',
-        (EVAL.format("constant_model_eval_ious_with_knn_are_known_exactly"),),
+        (EVAL.format("constant_model_eval_ious_with_knn_are_known_exactly"),
+         EVAL.format("the_range_image_for_knn_is_the_projections")),
         "the range image for kNN keeps the farthest point of a pixel instead of the closest"),
 }
 

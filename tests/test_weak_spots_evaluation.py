@@ -163,6 +163,34 @@ def test_range_view_labels_are_the_labels_of_the_winning_points(valid_samples):
         assert np.all(labels_rv[~np.isfinite(closest)] == 0)  # empty pixels carry no label
 
 
+def test_the_range_image_for_knn_is_the_projections(valid_samples):
+    """Inference rebuilds each scan's range image from its points for kNN: it must be the
+    projection's own (closest point per pixel, -1 where none), as RangeNet++'s kNN expects."""
+    from pyfu_registry.inference import projected_range
+
+    for sample in valid_samples:
+        px, py = torch.as_tensor(sample["proj_x"]), torch.as_tensor(sample["proj_y"])
+        depth = torch.as_tensor(sample["unproj_range"])
+        height, width = sample["range_labels"].shape
+        rebuilt = projected_range(depth, px, py, (height, width)).numpy()
+        closest = np.full((height, width), np.inf)
+        np.minimum.at(closest, (sample["proj_y"], sample["proj_x"]), np.where(sample["unproj_range"] > 0,
+                                                                            sample["unproj_range"], np.inf))
+        np.testing.assert_array_equal(rebuilt, np.where(np.isfinite(closest), closest, -1.0).astype(np.float32))
+        assert (rebuilt > 0).any() and (rebuilt == -1).any()
+
+
+def test_point_in_crop_is_half_open():
+    """Points on the crop's first row and column are inside, one past its last row or column outside."""
+    from pyfu_registry.inference import point_in_crop
+    from pyfu_registry.specs import Crop
+
+    crop = Crop(top=2, left=3, height=4, width=5)
+    px = torch.tensor([3, 7, 8, 2, 3, 3, 5])
+    py = torch.tensor([2, 5, 3, 3, 6, 1, 4])
+    assert point_in_crop(px, py, crop).tolist() == [True, True, False, False, False, False, True]
+
+
 # -- edge cases --------------------------------------------------------------------------------
 
 def _reference_index_image(points: np.ndarray, height: int, width: int, fov_up: float, fov_down: float):
