@@ -88,7 +88,9 @@ TARGETS: dict[str, Target] = {
     "sampler": Target("pyfu_registry/train/data_feed.py",
                       ("tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run",),
                       ("ResumableSampler",)),
-    "selection": Target("pyfu_registry/inference.py", ("tests/test_train_cli.py", "tests/test_weak_spots_evaluation.py"),
+    "selection": Target("pyfu_registry/inference.py",
+                        (EDGES.format("point_in_crop_is_half_open"), EDGES.format("the_range_image_for_knn_is_the_projections"),
+                         "tests/test_weak_spots_evaluation.py", "tests/test_train_cli.py"),
                         ("projected_range", "point_in_crop", "predict_scans")),
 }
 
