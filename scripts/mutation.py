@@ -82,9 +82,13 @@ TARGETS: dict[str, Target] = {
     "freeze": Target("pyfu_registry/train/freeze.py",
                      (UNIT, "tests/test_train_stages.py::test_freeze_excludes_modules_from_grad_optimizer_and_train_mode")),
     # The hand-over and resume logic moved out of engine.py with issue 9 (handover.py, resume.py,
-    # data_feed.py's ResumableSampler); their tests train models: long budgets (--budget-s 3600).
-    "handover": Target("pyfu_registry/train/handover.py", TRAINING),
-    "resume": Target("pyfu_registry/train/resume.py", TRAINING),
+    # data_feed.py's ResumableSampler): hand-computed unit tests first, then one training test each.
+    "handover": Target("pyfu_registry/train/handover.py",
+                       ("tests/test_unit_handover.py",
+                        "tests/test_weak_spots_training.py::test_unfinished_previous_stage_is_refused_as_hand_over")),
+    "resume": Target("pyfu_registry/train/resume.py",
+                     ("tests/test_unit_resume.py",
+                      "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run")),
     "sampler": Target("pyfu_registry/train/data_feed.py",
                       ("tests/test_unit_sampler.py",
                        "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run"),
