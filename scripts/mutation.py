@@ -93,10 +93,13 @@ TARGETS: dict[str, Target] = {
                       ("tests/test_unit_sampler.py",
                        "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run"),
                       ("ResumableSampler",)),
+    # The pixel and point selection of inference: hand-computed tests, seconds per mutant.
+    # predict_scans itself runs behind trained checkpoints (the constant-model tests of
+    # tests/test_weak_spots_evaluation.py, checked against planted bugs by scripts/planted_bugs.py).
     "selection": Target("pyfu_registry/inference.py",
                         (EDGES.format("point_in_crop_is_half_open"), EDGES.format("the_range_image_for_knn_is_the_projections"),
-                         "tests/test_weak_spots_evaluation.py", "tests/test_train_cli.py"),
-                        ("projected_range", "point_in_crop", "predict_scans")),
+                         EDGES.format("points_without_range_claim_no_pixel_and_near_points_count")),
+                        ("projected_range", "point_in_crop")),
 }
 
 STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")

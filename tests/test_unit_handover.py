@@ -122,3 +122,72 @@ def test_hand_over_payload_round_trip() -> None:
     assert HandOver.from_payload(record.to_payload()) == record
     old = {"modules": ["m"], "digests": {}, "source": "s"}  # written before 'initial' existed
     assert HandOver.from_payload(old) == HandOver(["m"], {}, {}, "s")
+
+
+def test_training_the_camera_in_fusion_starts_it_from_the_recipes_weights(recipe, tmp_path, capsys, caplog) -> None:
+    import logging
+
+    source = build_model(recipe)
+    weights = tmp_path / "camera_weights.pt"
+    state = source.camera_backbone.state_dict()
+    torch.save({**state, "extra.unused": torch.zeros(1)}, weights)  # an extra key: loaded leniently
+    with_weights = load_recipe(DEMO, [f"model.camera_backbone.checkpoint={weights}"])
+    path = _checkpoint(tmp_path / "lidar.pt", source, modules=["lidar_backbone"])
+    model = build_model(with_weights)
+    model.camera_backbone.load_state_dict({k: torch.zeros_like(v) for k, v in state.items()})
+    with caplog.at_level(logging.INFO, logger="pyfu_registry.train.handover"):
+        hand_over(with_weights, model, _stage(with_weights, model, "fusion", train_camera=True), path)
+    assert module_digests(model, ["camera_backbone"]) == module_digests(source, ["camera_backbone"])
+    assert capsys.readouterr().err.strip() == (f"pyfu: fusion stage: camera backbone not in {path}; starting it from "
+                                               f"{weights} (model.camera_backbone.checkpoint)")
+    assert any(r.getMessage().startswith(f"camera backbone weights from {weights}\n") for r in caplog.records)
+
+
+def test_without_a_checkpoint_the_camera_message_says_so(recipe, capsys) -> None:
+    model = build_model(recipe)
+    stage = _stage(recipe, model, "fusion", train_camera=True, strict_load=False)
+    assert hand_over(recipe, model, stage, None).modules == []
+    assert capsys.readouterr().err.strip() == ("pyfu: fusion stage: camera backbone no checkpoint to start from and the "
+                                               "recipe names no model.camera_backbone.checkpoint; training it from scratch")
+
+
+def test_a_checkpoint_that_does_not_say_it_is_complete_is_refused(recipe, tmp_path) -> None:
+    source = build_model(recipe)
+    payload = _record(model=model_state(source, BACKBONES), saved_modules=BACKBONES).to_payload()
+    del payload["complete"]
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, payload)
+    model = build_model(recipe)
+    with pytest.raises(CheckpointError, match="is from an unfinished stage"):
+        hand_over(recipe, model, _stage(recipe, model, "fusion"), path)
+
+
+def test_load_errors_name_the_checkpoint(recipe, tmp_path) -> None:
+    source = build_model(recipe)
+    path = _checkpoint(tmp_path / "lidar.pt", source, modules=["lidar_backbone"])
+    model = build_model(recipe)
+    with pytest.raises(CheckpointError) as error:
+        hand_over(recipe, model, _stage(recipe, model, "fusion"), path)
+    assert str(error.value).startswith(f"checkpoint {path} does not fit the model: missing keys")
+
+
+def test_only_a_fusion_stage_that_lacks_the_camera_talks_about_it(recipe, tmp_path, capsys) -> None:
+    model = build_model(recipe)
+    hand_over(recipe, model, _stage(recipe, model, "camera"), None)  # the camera stage trains it: nothing to say
+    path = _checkpoint(tmp_path / "camera.pt", build_model(recipe))
+    hand_over(recipe, model, _stage(recipe, model, "fusion", train_camera=True), path)  # handed over: nothing to say
+    assert capsys.readouterr().err == ""
+
+
+def test_only_the_fusion_stage_starts_the_pyramid_head_from_the_lidar_head(tmp_path, capsys) -> None:
+    pfb = load_recipe(DEMO.parent / "demo_pfb.yaml", ["model.head.params.init_from_lidar_head=true"])
+    source = build_model(pfb)
+    path = _checkpoint(tmp_path / "camera.pt", source)
+    model = build_model(pfb)
+    hand_over(pfb, model, _stage(pfb, model, "camera"), None)
+    assert "pyramid head" not in capsys.readouterr().err
+    hand_over(pfb, model, _stage(pfb, model, "fusion"), path)
+    assert "pyramid head starts from the lidar backbone's semantic head" in capsys.readouterr().err
+    head = model.fusion_network.head.state_dict()
+    lidar_head = [m for m in source.lidar_backbone.children() if type(m).__name__ == "SemanticHead"][0].state_dict()
+    assert all(torch.equal(head[k], lidar_head[k]) for k in head)

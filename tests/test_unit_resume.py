@@ -81,3 +81,10 @@ def test_a_checkpoint_without_fingerprint_is_refused(tmp_path, fingerprints) -> 
                                 "fingerprint (written by an older pyfu), so it cannot be checked against the "
                                 "recipe; train into a new --out folder")
     check_fingerprint({"fingerprint": fingerprints[0].to_payload()}, _place(tmp_path, fingerprints[0]))  # passes
+
+
+def test_a_checkpoint_that_is_not_a_stage_checkpoint_is_named(tmp_path, fingerprints) -> None:
+    save_checkpoint(tmp_path / "checkpoint.pt", {"model": {}, "fingerprint": fingerprints[0].to_payload()})
+    with pytest.raises(Exception) as error:
+        own_checkpoint(_place(tmp_path, fingerprints[0]), resume=True, overwrite=False, in_store=False)
+    assert str(error.value).startswith(f"checkpoint {tmp_path / 'checkpoint.pt'} is not a stage checkpoint: it lacks ")

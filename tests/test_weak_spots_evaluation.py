@@ -163,12 +163,16 @@ def test_range_view_labels_are_the_labels_of_the_winning_points(valid_samples):
         assert np.all(labels_rv[~np.isfinite(closest)] == 0)  # empty pixels carry no label
 
 
-def test_the_range_image_for_knn_is_the_projections(valid_samples):
+def test_the_range_image_for_knn_is_the_projections(tiny_root):
     """Inference rebuilds each scan's range image from its points for kNN: it must be the
     projection's own (closest point per pixel, -1 where none), as RangeNet++'s kNN expects."""
+    from data_fixtures import tiny_data_config
     from pyfu_registry.inference import projected_range
 
-    for sample in valid_samples:
+    dataset = build_dataset(tiny_data_config(tiny_root), "valid", "fusion", None)
+    samples = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in dataset[i].items()}
+               for i in range(len(dataset))]
+    for sample in samples:
         px, py = torch.as_tensor(sample["proj_x"]), torch.as_tensor(sample["proj_y"])
         depth = torch.as_tensor(sample["unproj_range"])
         height, width = sample["range_labels"].shape
@@ -178,6 +182,15 @@ def test_the_range_image_for_knn_is_the_projections(valid_samples):
                                                                             sample["unproj_range"], np.inf))
         np.testing.assert_array_equal(rebuilt, np.where(np.isfinite(closest), closest, -1.0).astype(np.float32))
         assert (rebuilt > 0).any() and (rebuilt == -1).any()
+
+
+def test_points_without_range_claim_no_pixel_and_near_points_count():
+    """Range 0 (the origin; NaN/inf points are moved there at read time) claims nothing; 0.5 m does."""
+    from pyfu_registry.inference import projected_range
+
+    image = projected_range(torch.tensor([0.0, 0.5, 3.0, 2.0]), torch.tensor([0, 1, 2, 2]), torch.tensor([0, 0, 0, 0]),
+                            (1, 4))
+    assert image.tolist() == [[-1.0, 0.5, 2.0, -1.0]] and image.dtype == torch.float32
 
 
 def test_point_in_crop_is_half_open():
