@@ -123,8 +123,9 @@ def test_unknown_kind_lists_the_kinds() -> None:
     assert str(error.value) == f"unknown plugin kind 'backbone'; kinds are {', '.join(KINDS)}"
 
 
-def test_unknown_disabled_names_are_listed_with_suggestions(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv(reg.DISABLE_ENV, "irbb,zzzz_nothing")
+def _disabled_error(monkeypatch: pytest.MonkeyPatch, value: str) -> str:
+    """The error of the process-wide registry when ``PYFU_DISABLE_PLUGINS`` is ``value``."""
+    monkeypatch.setenv(reg.DISABLE_ENV, value)
     reg.reset_registry()
     try:
         with pytest.raises(PluginError) as error:
@@ -132,7 +133,11 @@ def test_unknown_disabled_names_are_listed_with_suggestions(monkeypatch: pytest.
     finally:
         monkeypatch.delenv(reg.DISABLE_ENV)
         reg.reset_registry()
-    assert str(error.value) == (f"{reg.DISABLE_ENV} / --disable-plugin names 'irbb' (did you mean 'irb' or 'brb_bb'?), "
+    return str(error.value)
+
+
+def test_unknown_disabled_names_are_listed_with_suggestions(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert _disabled_error(monkeypatch, "irbb,zzzz_nothing") == (f"{reg.DISABLE_ENV} / --disable-plugin names 'irbb' (did you mean 'irb' or 'brb_bb'?), "
                                 "'zzzz_nothing': no installed plugin or entry point has that name; see "
                                 "`pyfu plugins list`")
 
@@ -316,12 +321,4 @@ def test_lookup_across_kinds_lists_them() -> None:
 def test_disabled_name_suggestions_use_a_low_cutoff_and_at_most_two(monkeypatch: pytest.MonkeyPatch) -> None:
     for value, expected in (("irbqqqqq", "'irbqqqqq' (did you mean 'irb'?)"),  # similarity 0.55
                             ("small_rvv", "'small_rvv' (did you mean 'small_rv' or 'small_camera'?)")):
-        monkeypatch.setenv(reg.DISABLE_ENV, value)
-        reg.reset_registry()
-        try:
-            with pytest.raises(PluginError) as error:
-                reg.get_registry()
-        finally:
-            monkeypatch.delenv(reg.DISABLE_ENV)
-            reg.reset_registry()
-        assert f"names {expected}: no installed plugin" in str(error.value)
+        assert f"names {expected}: no installed plugin" in _disabled_error(monkeypatch, value)
