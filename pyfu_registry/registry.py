@@ -244,8 +244,9 @@ class Registry:
         close = difflib.get_close_matches(bare, names, n=3, cutoff=0.5)
         if close:
             return message + f"; did you mean {' or '.join(repr(c) for c in close)}?"
-        return message + (f"; registered: {', '.join(names)}" if names else
-                          f"; no {kind} plugin is installed" if kind else "; no plugins are installed")
+        if names:
+            return message + f"; registered: {', '.join(names)}"
+        return message + (f"; no {kind} plugin is installed" if kind else "; no plugins are installed")
 
     def names(self, kind: str | None = None) -> list[str]:
         """Registered plugin names of ``kind`` (all kinds when None), sorted."""

@@ -13,16 +13,10 @@ from pyfu_registry.conformance import make_subject
 from pyfu_registry.errors import PluginError, Problem
 from pyfu_registry.graph import assemble
 from pyfu_registry.registry import get_registry
+from test_recipe_holes import validate
 
 REPO = Path(__file__).resolve().parent.parent
 DEMO = REPO / "recipes" / "demo_cpu.yaml"
-
-
-def error_of(capsys: pytest.CaptureFixture[str], *argv: str) -> str:
-    code = main(list(argv))
-    err = capsys.readouterr().err
-    assert code == 2 and "Traceback" not in err, err
-    return err
 
 
 @pytest.fixture()
@@ -38,18 +32,18 @@ def base_and_child(tmp_path: Path) -> tuple[Path, Path]:
 
 def test_a_bad_value_from_a_base_names_the_base_file(capsys, base_and_child) -> None:
     base, child = base_and_child
-    err = error_of(capsys, "recipe", "validate", str(child))
+    err = validate(capsys, "recipe", "validate", str(child))
     line = next(line for line in err.splitlines() if "model.fusion.channels:" in line)
     assert f"set in base recipe {base}" in line or f"set in base recipe {base.relative_to(Path.cwd())}" in line
 
 
 def test_a_graph_problem_from_a_base_names_the_base_file(capsys, base_and_child) -> None:
     base, child = base_and_child
-    err = error_of(capsys, "recipe", "validate", str(child), "--set", "model.fusion.channels=8")
+    err = validate(capsys, "recipe", "validate", str(child), "--set", "model.fusion.channels=8")
     line = next(line for line in err.splitlines() if "model.fusion.levels[0].grid_stride:" in line)
     assert "coarser than the lidar tap" in line and base.name in line
     # the child's own value, or a --set, is named as such
-    err = error_of(capsys, "recipe", "validate", str(child), "--set", "model.fusion.channels=8",
+    err = validate(capsys, "recipe", "validate", str(child), "--set", "model.fusion.channels=8",
                    "--set", "model.fusion.levels[0].grid_stride=[2,32]")
     line = next(line for line in err.splitlines() if "model.fusion.levels[0].grid_stride:" in line)
     assert "set in --set model.fusion.levels[0].grid_stride=[2,32]" in line
@@ -58,7 +52,7 @@ def test_a_graph_problem_from_a_base_names_the_base_file(capsys, base_and_child)
 def test_a_value_of_the_recipe_itself_gets_no_origin_note(capsys, tmp_path: Path) -> None:
     own = tmp_path / "own.yaml"
     own.write_text(f"extends: {DEMO}\nmodel:\n  fusion: {{channels: 0}}\n")
-    err = error_of(capsys, "recipe", "validate", str(own))
+    err = validate(capsys, "recipe", "validate", str(own))
     assert "model.fusion.channels:" in err and "set in" not in err
 
 

@@ -30,16 +30,11 @@ def _study(args: argparse.Namespace) -> int:
 
     seeds = parse_seeds(args.seeds) if args.seeds else None
     study = load_study(args.study, seeds=seeds, sets=args.overrides)
-    out = args.out or Path("outputs") / "study" / study.name
-    if out.exists() and not out.is_dir():
-        from ..errors import PyfuError
+    from ..outputs import prepare_output_dir
 
-        raise PyfuError(f"--out {out} exists and is not a folder")
-    if args.store is not None and args.store.exists() and not args.store.is_dir():
-        from ..errors import PyfuError
-
-        raise PyfuError(f"--store {args.store} exists and is not a folder")
-    record = run_study(study, out, store=args.store)
+    out = prepare_output_dir(args.out or Path("outputs") / "study" / study.name, "--out")
+    store = prepare_output_dir(args.store, "--store") if args.store is not None else None
+    record = run_study(study, out, store=store)
     if args.json:
         from ._common import print_json
 

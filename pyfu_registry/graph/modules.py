@@ -20,8 +20,9 @@ class FusionModule(nn.Module):
     concatenate (primary first) and apply the recipe's fusion block.
 
     The primary input is range-view features at ``primary_stride`` (cropped and bilinearly
-    resampled) or, with ``primary_on_grid``, already on the output grid; the secondary is camera features (sampled through the projection mapping) or
-    range-view features (cropped and resampled, no transformation). The aligning IRB expands
+    resampled) or, with ``primary_on_grid``, already on the output grid; the secondary is camera
+    features (sampled through the projection mapping) or range-view features (cropped and
+    resampled, no transformation). The aligning IRB expands
     4x its *output* channels (the paper does not say; 4x the wider side would give 8192 hidden
     channels at PSPNet's 2048-channel tap, 18.6 M parameters for one PFB level).
     """

@@ -121,4 +121,4 @@ class StudyRunner:
 
 def run_study(study: Study, out: str | Path, *, announce: Say = say, store: str | Path | None = None) -> StudyRecord:
     """Run ``study`` into ``out``, its stages in ``store`` (default ``OUT/stages``; see :class:`StudyRunner`)."""
-    return StudyRunner(study, Path(out), announce, Path(store) if store is not None else None).run()
+    return StudyRunner(study, Path(out), announce, store).run()

@@ -113,9 +113,12 @@ def clear_for_new_run(root: Path, sequence_dirs: list[Path], frame_folders: dict
     """Make ``root`` ready for a run of ``scans`` frames per sequence: frame files of an earlier,
     longer run (they would mix with the new ones) are an error, or deleted with ``overwrite``;
     ``stats.json`` is removed, so it marks a finished data set only once written again."""
+    def beyond(path: Path, suffix: str) -> bool:  # a numbered frame file past this run's last frame
+        stem = path.name[: -len(suffix)]
+        return stem.isdigit() and int(stem) >= scans
+
     stale = sorted(path for seq in sequence_dirs for folder, suffix in frame_folders.items()
-                   for path in (seq / folder).glob(f"*{suffix}")
-                   if path.name[: -len(suffix)].isdigit() and int(path.name[: -len(suffix)]) >= scans)
+                   for path in (seq / folder).glob(f"*{suffix}") if beyond(path, suffix))
     if stale and not overwrite:
         raise DataError(f"{stale[0].parent}: holds {len(stale)} frame file(s) beyond --scans {scans} "
                         "from an earlier run; use an empty output folder or --overwrite")
