@@ -14,7 +14,7 @@ from typing import Literal
 import torch
 from torch import nn
 
-from .geometry.resample import resample_to_size
+from .geometry.resample import ResampleMode, resample_to_size
 
 NormName = Literal["batch", "group", "instance"]
 
@@ -63,43 +63,60 @@ class SeparableConv(nn.Sequential):
         )
 
 
-class InvertedResidual(nn.Module):
-    """Inverted residual block (MobileNetV2 / EfficientPS IRB): expand, depthwise, project.
+ExpandFrom = Literal["input", "output", "wider"]
 
-    The hidden width is ``expansion`` times the wider of input and output (``expand_from="wider"``)
-    or times the output (``"output"``: a wide input, e.g. a 2048-channel camera tap aligned to
-    128 channels, then costs 4 x 128 hidden channels instead of 4 x 2048). The identity shortcut
-    applies when input and output channels agree; otherwise a 1x1 projection carries the
-    residual, so the block always learns a correction.
+
+class InvertedResidual(nn.Module):
+    """Inverted residual block (MobileNetV2 / EfficientPS IRB): expand 1x1, depthwise, project 1x1.
+
+    The hidden width is ``expansion`` times the input (``expand_from="input"``), the output or
+    the wider of the two. ``kernel`` is the depthwise kernel: 1 gives the authors' pointwise IRB
+    (every kernel 1x1: an in -> hidden -> out MLP per pixel), 3 the MobileNetV2 form. With
+    ``shortcut`` the block adds the identity (equal widths) or a 1x1 projection of its input;
+    without, it is the plain three-layer body (the authors' IRB, whose widths differ).
     """
 
-    def __init__(self, in_ch: int, out_ch: int, expansion: int = 4, norm: NormName = "batch",
-                 expand_from: Literal["wider", "output"] = "wider") -> None:
+    def __init__(self, in_ch: int, out_ch: int, expansion: float = 4, norm: NormName = "batch",
+                 expand_from: ExpandFrom = "wider", kernel: int = 3, shortcut: bool = True) -> None:
         super().__init__()
-        hidden = (out_ch if expand_from == "output" else max(in_ch, out_ch)) * expansion
+        base = {"input": in_ch, "output": out_ch, "wider": max(in_ch, out_ch)}[expand_from]
+        hidden = max(int(round(base * expansion)), 1)
         self.body = nn.Sequential(
             ConvNormAct(in_ch, hidden, 1, norm=norm),
-            ConvNormAct(hidden, hidden, 3, groups=hidden, norm=norm),
+            ConvNormAct(hidden, hidden, kernel, groups=hidden, norm=norm),
             ConvNormAct(hidden, out_ch, 1, norm=norm, act=False),
         )
-        self.shortcut = nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
+        self.shortcut: nn.Module | None = None
+        if shortcut:
+            self.shortcut = nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.shortcut(x) + self.body(x)
+        out = self.body(x)
+        return out if self.shortcut is None else self.shortcut(x) + out
+
+
+def _shortcut(in_ch: int, out_ch: int, norm: NormName) -> nn.Module:
+    """Identity for equal widths, else a 1x1 convolution + normalisation (ResNet's projection)."""
+    return nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
 
 
 class BottleneckResidual(nn.Module):
-    """ResNet bottleneck residual block (1x1 reduce, 3x3, 1x1 expand) with projection shortcut."""
+    """ResNet bottleneck residual block: 1x1 to ``mid``, 3x3, 1x1 to ``out_ch``, shortcut, leaky ReLU.
 
-    def __init__(self, in_ch: int, out_ch: int, reduction: int = 4, norm: NormName = "batch") -> None:
+    ``mid`` is ``width // reduction`` of ``width`` = the output (``reduce_from="output"``) or the
+    input (``"input"``: the authors' BRB, ``Bottleneck(in, in // 2)`` with expansion 2).
+    """
+
+    def __init__(self, in_ch: int, out_ch: int, reduction: int = 4, norm: NormName = "batch",
+                 reduce_from: Literal["input", "output"] = "output") -> None:
         super().__init__()
-        mid = max(out_ch // reduction, 1)
+        mid = max((in_ch if reduce_from == "input" else out_ch) // reduction, 1)
         self.body = nn.Sequential(
             ConvNormAct(in_ch, mid, 1, norm=norm),
             ConvNormAct(mid, mid, 3, norm=norm),
             ConvNormAct(mid, out_ch, 1, norm=norm, act=False),
         )
-        self.shortcut = nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
+        self.shortcut = _shortcut(in_ch, out_ch, norm)
         self.act = nn.LeakyReLU(0.01, inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -107,18 +124,21 @@ class BottleneckResidual(nn.Module):
 
 
 class BasicResidual(nn.Module):
-    """ResNet basic residual block: two 3x3 convolutions and the identity shortcut."""
+    """ResNet basic residual block: two 3x3 convolutions (in -> out -> out) and the shortcut
+    (identity, or 1x1 + normalisation when the width changes)."""
 
-    def __init__(self, channels: int, norm: NormName = "batch") -> None:
+    def __init__(self, channels: int, norm: NormName = "batch", out_ch: int | None = None) -> None:
         super().__init__()
+        out_ch = channels if out_ch is None else out_ch
         self.body = nn.Sequential(
-            ConvNormAct(channels, channels, 3, norm=norm),
-            ConvNormAct(channels, channels, 3, norm=norm, act=False),
+            ConvNormAct(channels, out_ch, 3, norm=norm),
+            ConvNormAct(out_ch, out_ch, 3, norm=norm, act=False),
         )
+        self.shortcut = _shortcut(channels, out_ch, norm)
         self.act = nn.LeakyReLU(0.01, inplace=True)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.act(x + self.body(x))
+        return self.act(self.shortcut(x) + self.body(x))
 
 
 class TwoWayFPN(nn.Module):
@@ -129,8 +149,10 @@ class TwoWayFPN(nn.Module):
     per-axis stride ratio works.
     """
 
-    def __init__(self, in_channels: Sequence[int], out_ch: int, norm: NormName = "batch") -> None:
+    def __init__(self, in_channels: Sequence[int], out_ch: int, norm: NormName = "batch",
+                 resample: ResampleMode = "bilinear") -> None:
         super().__init__()
+        self.resample = resample
         self.top_down_laterals = nn.ModuleList(ConvNormAct(c, out_ch, 1, norm=norm) for c in in_channels)
         self.bottom_up_laterals = nn.ModuleList(ConvNormAct(c, out_ch, 1, norm=norm) for c in in_channels)
         self.outputs = nn.ModuleList(ConvNormAct(out_ch, out_ch, 3, norm=norm) for _ in in_channels)
@@ -139,21 +161,25 @@ class TwoWayFPN(nn.Module):
         return two_way_aggregate(
             [lat(f) for lat, f in zip(self.top_down_laterals, features)],
             [lat(f) for lat, f in zip(self.bottom_up_laterals, features)],
-            self.outputs,
+            self.outputs, self.resample,
         )
 
 
 def two_way_aggregate(
     top_down_in: Sequence[torch.Tensor], bottom_up_in: Sequence[torch.Tensor], outputs: nn.ModuleList,
+    resample: ResampleMode = "bilinear",
 ) -> list[torch.Tensor]:
-    """Top-down and bottom-up passes over fine-to-coarse levels, summed per level, then ``outputs[k]``."""
+    """Top-down and bottom-up passes over fine-to-coarse levels, summed per level, then ``outputs[k]``.
+
+    ``resample``: how a neighbouring level is brought to a level's size (the authors' FPN: nearest).
+    """
     levels = len(top_down_in)
     top_down = list(top_down_in)
     for k in range(levels - 2, -1, -1):
-        top_down[k] = top_down[k] + resample_to_size(top_down[k + 1], top_down[k].shape[-2:])
+        top_down[k] = top_down[k] + resample_to_size(top_down[k + 1], top_down[k].shape[-2:], resample)
     bottom_up = list(bottom_up_in)
     for k in range(1, levels):
-        bottom_up[k] = bottom_up[k] + resample_to_size(bottom_up[k - 1], bottom_up[k].shape[-2:])
+        bottom_up[k] = bottom_up[k] + resample_to_size(bottom_up[k - 1], bottom_up[k].shape[-2:], resample)
     return [out(t + b) for out, t, b in zip(outputs, top_down, bottom_up)]
 
 
@@ -168,17 +194,26 @@ class LSFE(nn.Sequential):
 DPC_DILATIONS = ((1, 6), (1, 1), (6, 21), (18, 15), (6, 3))
 
 
+DPCWidth = Literal["input", "output"]
+
+
 class DPC(nn.Module):
     """Dense prediction cell: five separable 3x3 branches; branches 2-4 read branch 1,
-    branch 5 reads branch 4; concatenated and reduced by a 1x1 convolution."""
+    branch 5 reads branch 4; concatenated and reduced by a 1x1 convolution to ``out_ch``.
 
-    def __init__(self, in_ch: int, out_ch: int = 128, norm: NormName = "batch") -> None:
+    ``width``: the branches run at the input's width (``"input"``, the authors' EfficientPS head:
+    five 192 -> 192 convolutions, then 960 -> 96) or the first maps to ``out_ch`` and the rest
+    stay there (``"output"``).
+    """
+
+    def __init__(self, in_ch: int, out_ch: int = 128, norm: NormName = "batch", width: DPCWidth = "input") -> None:
         super().__init__()
+        branch = in_ch if width == "input" else out_ch
         self.branches = nn.ModuleList(
-            SeparableConv(in_ch if i == 0 else out_ch, out_ch, dilation=d, norm=norm)
+            SeparableConv(in_ch if i == 0 else branch, branch, dilation=d, norm=norm)
             for i, d in enumerate(DPC_DILATIONS)
         )
-        self.project = ConvNormAct(5 * out_ch, out_ch, 1, norm=norm)
+        self.project = ConvNormAct(5 * branch, out_ch, 1, norm=norm)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         b1 = self.branches[0](x)
@@ -206,13 +241,14 @@ class SemanticHead(nn.Module):
     Output: ``levels * out_ch`` channels at the finest level's resolution.
     """
 
-    def __init__(self, in_channels: Sequence[int], out_ch: int = 128, dpc_levels: int = 2, norm: NormName = "batch") -> None:
+    def __init__(self, in_channels: Sequence[int], out_ch: int = 128, dpc_levels: int = 2, norm: NormName = "batch",
+                 dpc_width: DPCWidth = "input") -> None:
         super().__init__()
         levels = len(in_channels)
         if not 0 <= dpc_levels <= levels:
             raise ValueError(f"dpc_levels={dpc_levels} must lie in 0..{levels}")
         self.extractors = nn.ModuleList(
-            DPC(c, out_ch, norm) if k >= levels - dpc_levels else LSFE(c, out_ch, norm)
+            DPC(c, out_ch, norm, dpc_width) if k >= levels - dpc_levels else LSFE(c, out_ch, norm)
             for k, c in enumerate(in_channels)
         )
         self.corrections = nn.ModuleList(MismatchCorrection(out_ch, norm) for _ in range(levels - 1))

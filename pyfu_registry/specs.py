@@ -78,10 +78,16 @@ class BackboneSpec:
 
 @dataclass(frozen=True)
 class FusionBlockInput:
-    """What a fusion block is given: the concatenated input and the channels it must emit."""
+    """What a fusion block is given: the concatenated input and the channels it must emit.
+
+    The input holds the primary (range-view) features first, ``primary_channels`` of them, then
+    the aligned secondary features; None leaves the split unstated (a block that treats the
+    concatenation as one tensor needs neither).
+    """
 
     features: FeatureSpec
     out_channels: int
+    primary_channels: int | None = None
 
     def expected_output(self) -> FeatureSpec:
         """What every fusion block must emit for this input: ``out_channels`` on the same grid."""

@@ -17,11 +17,14 @@ model:
   camera_backbone:
     name: small_camera
   fusion:
-    channels: 32
+    # Each lidar tap (strides (2,8), (4,16), (8,32)) fused at the next-finer tap's stride, the finest
+    # at (1,1) of the crop, as the authors' code; block widths 0.75x the concatenation
+    # (model.fusion_module.width); two-way FPN with laterals at 48 channels.
+    neck: {channels: 48}
     levels:
-      - {grid_stride: [2, 4], block: {name: brb_bb}}
-      - {grid_stride: [4, 8], block: {name: brb_bb}}
-      - {grid_stride: [8, 16], block: {name: brb_bb}}
+      - {grid_stride: [1, 1], block: {name: brb_bb}}
+      - {grid_stride: [2, 8], block: {name: brb_bb}}
+      - {grid_stride: [4, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
     params: {channels: 32}   # late_fusion defaults to true

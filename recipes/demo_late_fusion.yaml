@@ -5,7 +5,6 @@ model:
   fusion: null
   head: null
   late_fusion:
-    block: {name: brb_bb}
-    channels: 32
+    block: {name: brb_bb}     # at (1,1) of the crop: lidar final (upsampled) + camera final
 train:
   out_dir: runs/demo_late_fusion

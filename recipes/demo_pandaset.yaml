@@ -29,11 +29,11 @@ model:
   camera_backbone:
     name: small_camera
   fusion:
-    channels: 32
+    neck: {channels: 48}
     levels:
-      - {grid_stride: [2, 4], block: {name: brb_bb}}
-      - {grid_stride: [4, 8], block: {name: brb_bb}}
-      - {grid_stride: [8, 16], block: {name: brb_bb}}
+      - {grid_stride: [1, 1], block: {name: brb_bb}}
+      - {grid_stride: [2, 8], block: {name: brb_bb}}
+      - {grid_stride: [4, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
     params: {channels: 32}

@@ -13,9 +13,9 @@ model:
     name: timm_camera
     params: {model: resnet18, fpn_channels: 32, head_channels: 32}
   fusion:
-    levels:   # one octave finer horizontally than the lidar taps (DESIGN §4)
-      - {grid_stride: [1, 2], block: {name: brb_bb}}
-      - {grid_stride: [2, 4], block: {name: brb_bb}}
-      - {grid_stride: [4, 8], block: {name: brb_bb}}
+    levels:   # each tap at the next-finer tap's stride (the authors' rule), the finest at (1,1)
+      - {grid_stride: [1, 1], block: {name: brb_bb}}
+      - {grid_stride: [1, 4], block: {name: brb_bb}}
+      - {grid_stride: [2, 8], block: {name: brb_bb}}
 train:
   out_dir: runs/demo_timm

@@ -123,7 +123,7 @@ def test_sampling_convention_with_column_image(u):
     np.testing.assert_allclose(uv[0], [u, 30.5], atol=1e-9)
     proj = spherical_projection(pts.astype(np.float32), height=8, width=16, fov_up=3.0, fov_down=-25.0)
     m = torch.from_numpy(projection_mapping(proj, uv, in_view, Crop(0, 0, 8, 16), IMG_HW))[None]
-    out = sample_camera_features(img, m)
+    out = sample_camera_features(img, m, (1, 1), IMG_HW)
     y, c = proj.proj_y[0], proj.proj_x[0]
     # bilinear between centres: the value at continuous position u is u - 0.5 (clamped at the edges
     # only by zero padding, which the interior positions tested here never reach)

@@ -93,17 +93,30 @@ def test_efficientps_full_size_spec_and_params() -> None:
 
 
 def test_pspnet_full_size_spec_and_params() -> None:
+    """The authors' CameraPSPNet: deep-base ResNet-101 (42,623,936) + PPM (4,198,400), final = the
+    raw 4096-channel concatenation; ``ppm_fuse`` and the 7x7 stem stay options."""
     plugin = PSPNet()
     module = _meta_forward(plugin, {}, CAMERA, [(376, 1241), (31, 97)])
     spec = plugin.output_spec(plugin.parse_params({}), CAMERA)
     assert [(p.channels, p.stride) for p in spec.pyramid] == [(512, (8, 8)), (1024, (8, 8)), (2048, (8, 8))]
-    assert (spec.final.channels, spec.final.stride) == (512, (8, 8))
+    assert (spec.final.channels, spec.final.stride) == (4096, (8, 8))
+    assert _params(module.encoder) == 42_623_936
+    stem = [m for m in module.encoder.model.conv1.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert [(c.in_channels, c.out_channels, c.kernel_size) for c in stem] == [(3, 64, (3, 3)), (64, 64, (3, 3)),
+                                                                              (64, 128, (3, 3))]
+    layer3, layer4 = module.encoder.model.layer3, module.encoder.model.layer4
+    assert {b.conv2.dilation for b in layer3} == {(2, 2)} and {b.conv2.dilation for b in layer4} == {(4, 4)}
+    assert _params(module.ppm) == 4 * (2048 * 512 + 2 * 512)
+    assert module.ppm.align_corners
+    old = plugin.parse_params({"ppm_fuse": True, "deep_stem": False, "dilate_first_block": False})
     with torch.device("meta"):
         reference = torchvision.models.resnet101(weights=None)
+        before = plugin.build(old, CAMERA)
     expected = sum(p.numel() for n, p in reference.named_parameters() if not n.startswith("fc."))
-    assert _params(module.encoder) == expected
+    assert _params(before.encoder) == expected
     # PPM: four 1x1 branches 2048 -> 512 (+BN), 3x3 4096 -> 512 (+BN), as published.
-    assert _params(module.ppm) == 4 * (2048 * 512 + 2 * 512) + 4096 * 512 * 9 + 2 * 512
+    assert _params(before.ppm) == 4 * (2048 * 512 + 2 * 512) + 4096 * 512 * 9 + 2 * 512
+    assert plugin.output_spec(old, CAMERA).final.channels == 512
     _meta_forward(plugin, {"extra_downsample": True}, CAMERA, [(1080, 1920), (31, 97)])
     assert plugin.output_spec(plugin.parse_params({"extra_downsample": True}), CAMERA).final.stride == (16, 16)
 

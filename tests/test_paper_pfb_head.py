@@ -62,8 +62,17 @@ def test_mismatching_head_is_refused_naming_the_key(tiny_root, trained_run, tmp_
 
 
 @pytest.mark.parametrize("path", PFB_ONLY, ids=lambda p: p.stem)
-def test_paper_pfb_heads_match_the_lidar_head(path):
+def test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths(path):
+    """The authors' PFB widths (neck 192, head 96 per branch) differ from the lidar head's (FPN 128,
+    64 per branch): the copy is refused naming a tensor; at the lidar head's widths it fits."""
     recipe = load_recipe(path)
+    with torch.device("meta"):
+        model = build_model(recipe)
+    with pytest.raises(HeadInitError, match="extractors"):
+        copy_lidar_head(recipe, model)
+    lidar = recipe.model.lidar_backbone.params
+    recipe = load_recipe(path, [f"model.fusion.neck.channels={lidar['fpn_channels']}",
+                                f"model.head.params.channels={lidar['head_channels']}"])
     with torch.device("meta"):
         model = build_model(recipe)
     assert copy_lidar_head(recipe, model) == len(model.fusion_network.head.state_dict())

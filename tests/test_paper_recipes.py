@@ -48,7 +48,7 @@ def test_recipe_parses_and_validates(name: str) -> None:
     assert (model.head.name if model.head else None) == head
     if block is not None:
         assert {level.block.name for level in model.fusion.levels} == {block}
-        assert [tuple(level.grid_stride) for level in model.fusion.levels] == [(1, 2), (2, 4), (4, 8)]
+        assert [tuple(level.grid_stride) for level in model.fusion.levels] == [(1, 1), (1, 4), (2, 8)]
     plan = validate_recipe(recipe)
     assert plan.variant == variant
     assert [p.stride for p in plan.lidar_spec.pyramid] == [(1, 4), (2, 8), (4, 16)]

@@ -46,9 +46,32 @@ def test_sample_camera_features_reads_the_mapped_pixel_and_masks_empty_cells():
     mapping[0, 0, 0, 0] = 2 * (column + 0.5) / width - 1  # centre of column 5
     mapping[0, 2, 0, 0] = 1.0
     mapping[0, 0, 0, 1] = 0.0  # invalid cell: must come out as zero
-    sampled = sample_camera_features(image, mapping)
+    sampled = sample_camera_features(image, mapping, (1, 1), (4, width))
     assert sampled[0, 0, 0, 0] == pytest.approx(column)
     assert sampled[0, 0, 0, 1] == 0.0
+
+
+@pytest.mark.parametrize("mode", ["bilinear", "nearest"])
+@pytest.mark.parametrize("pixel", [3.5, 640.2, 1236.0, 1240.9])
+def test_a_strided_camera_map_is_sampled_at_the_pixels_own_cell(pixel: float, mode: str) -> None:
+    """A 1241-pixel image at stride 8 has ceil(1241 / 8) = 156 cells covering 1248 pixels: the
+    mapping (normalised by the image) must be rescaled to that extent, or a point near the right
+    edge reads a cell up to 7 px to its left. Each cell's value is its index: nearest sampling
+    reads floor(pixel / 8), bilinear the position between cell centres, pixel / 8 - 0.5."""
+    image_hw, stride = (376, 1241), (8, 8)
+    cells = -(-image_hw[1] // stride[1])
+    features = torch.arange(cells, dtype=torch.float32).repeat(1, 1, 47, 1)
+    mapping = torch.zeros(1, 3, 1, 1)
+    mapping[0, 0] = 2 * pixel / image_hw[1] - 1
+    mapping[0, 1] = 0.0
+    mapping[0, 2] = 1.0
+    sampled = sample_camera_features(features, mapping, stride, image_hw, mode)[0, 0, 0, 0].item()
+    if mode == "nearest":
+        assert sampled == pixel // 8
+    else:
+        expected = min(max(pixel / 8 - 0.5, 0.0), cells - 1)
+        weight = 1.0 if 0.0 <= pixel / 8 - 0.5 <= cells - 1 else 1 - abs(pixel / 8 - 0.5 - expected)
+        assert sampled == pytest.approx(expected * weight, abs=1e-3)
 
 
 def test_resample_to_crop_picks_the_crop_window():

@@ -34,6 +34,7 @@ from pyfu_registry.layers import make_norm
 from pyfu_registry.specs import Stride
 
 EncoderNorm = Literal["batch", "group"]
+EncoderActivation = Literal["silu", "leaky_relu"]
 ResNetDepth = Literal[18, 34, 50, 101, 152]
 
 
@@ -185,11 +186,13 @@ def _first_strided_conv(module: nn.Module) -> nn.Conv2d:
 def efficientnet_encoder(
     width_mult: float, depth_mult: float, taps: Sequence[int], *, in_channels: int = 3,
     horizontal_only: int = 0, norm: EncoderNorm = "batch", bn_eps: float = 1e-5, bn_momentum: float = 0.1,
-    stochastic_depth: float = 0.2,
+    stochastic_depth: float = 0.2, squeeze_excitation: bool = True, activation: EncoderActivation = "silu",
 ) -> TorchvisionEncoder:
     """EfficientNet-B-family encoder (torchvision ``EfficientNet`` with these multipliers),
     truncated after the last tapped stage; the first ``horizontal_only`` downsampling layers
-    get stride (1, 2). B1 is (1.0, 1.1), B5 (1.6, 2.2) with BN eps 1e-3, momentum 0.01."""
+    get stride (1, 2). B1 is (1.0, 1.1), B5 (1.6, 2.2) with BN eps 1e-3, momentum 0.01.
+    ``squeeze_excitation=False`` drops the MBConv SE blocks and ``activation="leaky_relu"`` puts
+    leaky ReLU 0.01 (in-place activated BN's) where SiLU was: the authors' geffnet encoder."""
     from torchvision.models import efficientnet as tv_efficientnet
 
     setting, last = efficientnet_setting(width_mult, depth_mult)
@@ -208,8 +211,21 @@ def efficientnet_encoder(
     stem_stride: Stride = (1, 2) if horizontal_only > 0 else (2, 2)
     features[0][0] = _replace_stem(features[0][0], in_channels, stem_stride)
     net.features = features[: max(taps) + 1]
+    _adapt_mbconv(net, squeeze_excitation, activation)
     replace_batchnorm(net, norm)
     return TorchvisionEncoder(net, [[f"features.{i}"] for i in range(len(net.features))], taps, "features.0.0.weight")
+
+
+def _adapt_mbconv(net: nn.Module, squeeze_excitation: bool, activation: EncoderActivation) -> None:
+    """Drop the squeeze-excitation blocks and / or swap SiLU for leaky ReLU 0.01, in place."""
+    from torchvision.ops import SqueezeExcitation
+
+    for module in list(net.modules()):
+        for name, child in module.named_children():
+            if not squeeze_excitation and isinstance(child, SqueezeExcitation):
+                setattr(module, name, nn.Identity())
+            elif activation == "leaky_relu" and isinstance(child, nn.SiLU):
+                setattr(module, name, nn.LeakyReLU(0.01, inplace=True))
 
 
 def dilate_basic_layer(layer: nn.Sequential, dilation: int, previous: int) -> None:
@@ -224,12 +240,37 @@ def dilate_basic_layer(layer: nn.Sequential, dilation: int, previous: int) -> No
             block.downsample[0].stride = (1, 1)
 
 
+def _deep_base_stem(in_channels: int) -> nn.Sequential:
+    """PSPNet's deep-base stem: three 3x3 convolutions (in -> 64 stride 2, 64 -> 64, 64 -> 128),
+    the first two with BN + ReLU; the third's BN and ReLU are the ResNet's own ``bn1`` / ``relu``."""
+    layers: list[nn.Module] = []
+    for i, (cin, cout) in enumerate(((in_channels, 64), (64, 64), (64, 128))):
+        layers.append(nn.Conv2d(cin, cout, 3, 2 if i == 0 else 1, 1, bias=False))
+        nn.init.kaiming_normal_(layers[-1].weight, mode="fan_out", nonlinearity="relu")
+        if i < 2:
+            layers += [nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+def _dilate_every_block(layer: nn.Sequential, dilation: int) -> None:
+    """Dilate every block's 3x3 convolution by ``dilation``, the first block's included (PSPNet)."""
+    for block in layer:
+        convs = (block.conv2,) if hasattr(block, "conv3") else (block.conv1, block.conv2)
+        for conv in convs:
+            conv.dilation, conv.padding = (dilation, dilation), (dilation, dilation)
+
+
 def resnet_encoder(
     depth: ResNetDepth, taps: Sequence[int], *, dilated: Sequence[bool] = (False, True, True),
-    in_channels: int = 3, norm: EncoderNorm = "batch",
+    in_channels: int = 3, norm: EncoderNorm = "batch", deep_stem: bool = False, dilate_first_block: bool = False,
 ) -> TorchvisionEncoder:
     """torchvision ResNet-``depth`` encoder; ``dilated`` as ``replace_stride_with_dilation``
-    (done by hand for basic-block ResNets, which torchvision refuses to dilate)."""
+    (done by hand for basic-block ResNets, which torchvision refuses to dilate).
+
+    ``deep_stem``: PSPNet's deep-base stem (three 3x3 convolutions, 128 channels into layer1)
+    instead of the 7x7 convolution; ``dilate_first_block``: every block of a dilated layer gets
+    that layer's dilation (PSPNet: 2 in layer3, 4 in layer4), not only the blocks after the first.
+    """
     from torchvision.models import resnet as tv_resnet
 
     builder = getattr(tv_resnet, f"resnet{depth}")
@@ -246,9 +287,21 @@ def resnet_encoder(
             elif current > 1:
                 raise ValueError("a strided layer after a dilated one is not supported")
     del net.avgpool, net.fc
-    net.conv1 = _replace_stem(net.conv1, in_channels, (2, 2))
+    if deep_stem:
+        net.conv1, net.bn1 = _deep_base_stem(in_channels), nn.BatchNorm2d(128)
+        net.inplanes = 128
+        block = type(net.layer1[0])
+        net.layer1 = net._make_layer(block, 64, len(net.layer1))  # layer1 reads the stem's 128 channels
+    else:
+        net.conv1 = _replace_stem(net.conv1, in_channels, (2, 2))
+    if dilate_first_block:
+        dilation = 1
+        for k, flag in enumerate(dilated):
+            dilation = dilation * 2 if flag else dilation
+            if flag:
+                _dilate_every_block(getattr(net, f"layer{k + 2}"), dilation)
     stages = [("conv1", "bn1", "relu", "maxpool"), ("layer1",), ("layer2",), ("layer3",), ("layer4",)]
     for k in range(max(taps) + 1, 5):
         delattr(net, f"layer{k}")
     replace_batchnorm(net, norm)
-    return TorchvisionEncoder(net, stages[: max(taps) + 1], taps, "conv1.weight")
+    return TorchvisionEncoder(net, stages[: max(taps) + 1], taps, "conv1.0.weight" if deep_stem else "conv1.weight")

@@ -19,8 +19,12 @@ as the paper does (stage 1 = the stem, stage 9 = 1x1 conv + pooling + classifier
 * ``final``: the semantic head's concatenated features (3 x ``head_channels`` at the finest tap's
   stride); ``logits``: a 1x1 classifier on them, bilinearly upsampled to the input size.
 
-Where the paper is silent: SiLU and squeeze-excitation inside the encoder are kept as in
-torchvision; BatchNorm + leaky ReLU replaces in-place activated BN in the decoder. Other
+Where the paper is silent: the defaults keep torchvision's encoder (SiLU, squeeze-excitation,
+BN eps 1e-5, stochastic depth 0.2); the paper recipes set the authors' (``squeeze_excitation:
+false``, ``activation: leaky_relu``, ``bn_eps: 0.001``, ``stochastic_depth: 0``, and
+``head_channels: 64``, so ``final`` has 192 channels). BatchNorm + leaky ReLU replaces in-place
+activated BN in the decoder. The range image has 5 channels (range, x, y, z, remission); the
+authors' config declares 6 without saying what the sixth is. Other
 readings stay one parameter away: ``taps`` (``features`` indices, the encoder ends at the last)
 and ``horizontal_only`` (how many of the downsampling layers stride (1, 2)); e.g. the
 numbering this plugin used before (``features[i]`` read as stage ``i``) is ``taps: [3, 4, 6]``,
@@ -39,7 +43,7 @@ from pyfu_registry.interfaces import BackboneFeatures, LidarBackbone, PluginPara
 from pyfu_registry.layers import SemanticHead, TwoWayFPN
 from pyfu_registry.specs import BackboneInput, BackboneSpec, FeatureSpec
 
-from ._torchvision_encoders import EncoderNorm, efficientnet_encoder, efficientnet_stages
+from ._torchvision_encoders import EncoderActivation, EncoderNorm, efficientnet_encoder, efficientnet_stages
 
 
 class EfficientPSRangeViewParams(PluginParams):
@@ -54,6 +58,10 @@ class EfficientPSRangeViewParams(PluginParams):
     head_channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch (final = 3x)")
     norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
     stochastic_depth: float = Field(0.2, ge=0, lt=1, description="MBConv stochastic depth (torchvision default)")
+    squeeze_excitation: bool = Field(True, description="MBConv squeeze-excitation (the authors' encoder has none)")
+    activation: EncoderActivation = Field("silu", description="encoder activation: silu (torchvision) or "
+                                          "leaky_relu 0.01 (the authors' in-place activated BN)")
+    bn_eps: float = Field(1e-5, gt=0, description="encoder BatchNorm eps (the authors' TF-style encoder: 1e-3)")
 
     @field_validator("taps")
     @classmethod
@@ -71,6 +79,7 @@ class EfficientPSRangeViewNet(nn.Module):
         self.encoder = efficientnet_encoder(
             params.width_mult, params.depth_mult, params.taps, in_channels=input_spec.channels,
             horizontal_only=params.horizontal_only, norm=params.norm, stochastic_depth=params.stochastic_depth,
+            squeeze_excitation=params.squeeze_excitation, activation=params.activation, bn_eps=params.bn_eps,
         )
         stages = efficientnet_stages(params.width_mult, params.depth_mult, params.horizontal_only)
         tap_channels = [stages[t].channels for t in params.taps]

@@ -1,16 +1,21 @@
 """Camera backbone ``pspnet``: PSPNet on a dilated ResNet (ResNet-101 by default, output stride 8).
 
-Architecture (paper §III-B; PSPNet as published), stage numbering of ``_torchvision_encoders``:
+Architecture (paper §III-B; PSPNet as published and as the authors' ``CameraPSPNet``), stage
+numbering of ``_torchvision_encoders``:
 
-* encoder: torchvision ``resnet{depth}(weights=None)`` with the strides of layer3 and layer4
-  replaced by dilation 2 and 4 (``replace_stride_with_dilation=[False, True, True]``; done by
-  hand, same convention, for the basic-block ResNet-18/34 that torchvision refuses to dilate).
+* encoder: torchvision ``resnet{depth}(weights=None)`` with PSPNet's deep-base stem (three 3x3
+  convolutions, 3 -> 64 stride 2, 64 -> 64, 64 -> 128; ``deep_stem``) and the strides of layer3
+  and layer4 replaced by dilation 2 and 4 in *every* block (``dilate_first_block``; torchvision's
+  ``replace_stride_with_dilation`` leaves the first block of each at the previous dilation).
 * ``pyramid``: ends of layer2, layer3, layer4 (conv3_4, conv4_23, conv5_3 for ResNet-101), all
   at stride 8.
 * pyramid pooling module, bins 1, 2, 3, 6: adaptive average pool -> 1x1 conv (C -> C/4) -> BN
-  -> ReLU -> bilinear upsample; concatenated with its input (2C) -> 3x3 conv -> BN -> ReLU to
-  ``ppm_channels`` (512): that is ``final``. C = 2048 for ResNet-50/101, 512 for 18/34.
-* ``logits``: dropout (0.1) and a 1x1 classifier on ``final``, bilinearly upsampled to the input.
+  -> ReLU -> bilinear upsample (``align_corners=True``); concatenated with its input: ``final``
+  is that raw concatenation (2C = 4096 channels for ResNet-50/101), as in the authors' fusion
+  model. ``ppm_fuse: true`` adds PSPNet's 3x3 conv -> BN -> ReLU to ``ppm_channels`` (the form
+  used here before: 18.9 M more frozen parameters at ResNet-101).
+* ``logits``: dropout (0.1) and a 1x1 classifier on ``final`` (the camera stage trains it; the
+  authors' model has none), bilinearly upsampled to the input.
 * ``extra_downsample`` (paper Table III): the image is first halved by 2x2 average pooling
   (``ceil`` sizes), so every stride except the logits' doubles; logits return to the input size.
 
@@ -43,7 +48,13 @@ class PSPNetParams(PluginParams):
 
     depth: ResNetDepth = Field(101, description="ResNet depth (18/34/50/101/152)")
     bins: tuple[int, ...] = Field((1, 2, 3, 6), description="pyramid pooling bin sizes")
-    ppm_channels: int = Field(512, ge=1, description="channels of the PPM output (final)")
+    ppm_fuse: bool = Field(False, description="a 3x3 conv (PSPNet's classifier head) after the PPM concatenation; "
+                           "false: final is the raw concatenation (2C channels), as the authors' fusion model")
+    ppm_channels: int = Field(512, ge=1, description="channels of that 3x3 conv (with ppm_fuse)")
+    align_corners: bool = Field(True, description="PPM bilinear upsampling with align_corners (PSPNet / authors)")
+    deep_stem: bool = Field(True, description="PSPNet's deep-base stem (three 3x3 convs); false: the 7x7 stem")
+    dilate_first_block: bool = Field(True, description="dilation in every block of layer3 / layer4 (PSPNet); "
+                                     "false: torchvision's (the first block keeps the previous dilation)")
     dropout: float = Field(0.1, ge=0, lt=1, description="dropout before the classifier")
     extra_downsample: bool = Field(False, description="halve the image first (paper Table III); strides double")
     norm: EncoderNorm = Field("batch", description="normalisation everywhere (group replaces the encoder's BN)")
@@ -61,20 +72,29 @@ def _conv_bn_relu(in_ch: int, out_ch: int, kernel: int, norm: NormName) -> nn.Se
     return nn.Sequential(ConvNormAct(in_ch, out_ch, kernel, norm=norm, act=False), nn.ReLU(inplace=True))
 
 
-class PyramidPooling(nn.Module):
-    """PSPNet pyramid pooling module: pooled branches upsampled and concatenated with the input, then fused."""
+def ppm_out_channels(in_ch: int, bins: tuple[int, ...], out_ch: int | None) -> int:
+    """Width of the PPM's output: the concatenation (``out_ch`` None) or the fusing conv's."""
+    return in_ch + max(in_ch // len(bins), 1) * len(bins) if out_ch is None else out_ch
 
-    def __init__(self, in_ch: int, bins: tuple[int, ...], out_ch: int, norm: NormName = "batch") -> None:
+
+class PyramidPooling(nn.Module):
+    """PSPNet pyramid pooling module: pooled branches upsampled and concatenated with the input;
+    with ``out_ch`` a 3x3 conv fuses the concatenation (without: the raw concatenation, the authors')."""
+
+    def __init__(self, in_ch: int, bins: tuple[int, ...], out_ch: int | None, norm: NormName = "batch",
+                 align_corners: bool = True) -> None:
         super().__init__()
         branch = max(in_ch // len(bins), 1)
+        self.align_corners = align_corners
         self.branches = nn.ModuleList(
             nn.Sequential(nn.AdaptiveAvgPool2d(b), _conv_bn_relu(in_ch, branch, 1, norm)) for b in bins
         )
-        self.fuse = _conv_bn_relu(in_ch + branch * len(bins), out_ch, 3, norm)
+        self.fuse = nn.Identity() if out_ch is None else _conv_bn_relu(in_ch + branch * len(bins), out_ch, 3, norm)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         size = x.shape[-2:]
-        pooled = [F.interpolate(b(x), size=size, mode="bilinear", align_corners=False) for b in self.branches]
+        pooled = [F.interpolate(b(x), size=size, mode="bilinear", align_corners=self.align_corners)
+                  for b in self.branches]
         return self.fuse(torch.cat([x, *pooled], dim=1))
 
 
@@ -85,11 +105,13 @@ class PSPNetModule(nn.Module):
         super().__init__()
         self.extra_downsample = params.extra_downsample
         self.encoder = resnet_encoder(
-            params.depth, TAPS, dilated=DILATED, in_channels=input_spec.channels, norm=params.norm)
+            params.depth, TAPS, dilated=DILATED, in_channels=input_spec.channels, norm=params.norm,
+            deep_stem=params.deep_stem, dilate_first_block=params.dilate_first_block)
         channels = resnet_stages(params.depth, DILATED)[TAPS[-1]].channels
-        self.ppm = PyramidPooling(channels, params.bins, params.ppm_channels, params.norm)
+        fused = params.ppm_channels if params.ppm_fuse else None
+        self.ppm = PyramidPooling(channels, params.bins, fused, params.norm, params.align_corners)
         self.dropout = nn.Dropout2d(params.dropout)
-        self.classifier = nn.Conv2d(params.ppm_channels, input_spec.num_classes, 1)
+        self.classifier = nn.Conv2d(ppm_out_channels(channels, params.bins, fused), input_spec.num_classes, 1)
 
     def forward(self, x: torch.Tensor) -> BackboneFeatures:
         size = x.shape[-2:]
@@ -106,7 +128,7 @@ class PSPNet(CameraBackbone[PSPNetParams]):
     summary = "PSPNet: dilated ResNet-101 (output stride 8), pyramid pooling module (bins 1,2,3,6)"
     Params = PSPNetParams
     #: A small variant of the same network for the conformance kit (CPU, seconds).
-    conformance_params = {"depth": 18, "ppm_channels": 16}
+    conformance_params = {"depth": 18, "ppm_fuse": True, "ppm_channels": 16}
 
     def output_spec(self, params: PSPNetParams, input_spec: BackboneInput) -> BackboneSpec:
         stages = resnet_stages(params.depth, DILATED)
@@ -114,7 +136,8 @@ class PSPNet(CameraBackbone[PSPNetParams]):
         pyramid = tuple(FeatureSpec(stages[t].channels, scaled(stages[t].stride, k)) for t in TAPS)
         return BackboneSpec(
             pyramid=pyramid,
-            final=FeatureSpec(params.ppm_channels, pyramid[-1].stride),
+            final=FeatureSpec(ppm_out_channels(stages[TAPS[-1]].channels, params.bins,
+                                               params.ppm_channels if params.ppm_fuse else None), pyramid[-1].stride),
             logits=FeatureSpec(input_spec.num_classes, (1, 1)),
         )
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field
 from torch import nn
 
@@ -12,21 +14,32 @@ from pyfu_registry.specs import FusionBlockInput
 
 
 class BRBBBParams(PluginParams):
-    reduction: int = Field(4, ge=1, description="bottleneck width is out_channels / reduction")
+    """Defaults follow the authors' ``FusedResBlock``: the BRB keeps the width (mid = in / 2),
+    the BB maps in -> out (1x1 + norm shortcut). ``{width_change: bottleneck, reduction: 4}``
+    is the form used here before (BRB in -> out with mid = out / 4, then BB out -> out)."""
+
+    width_change: Literal["basic", "bottleneck"] = Field(
+        "basic", description="which block changes the width: the basic block (authors) or the bottleneck")
+    reduction: int = Field(2, ge=1, description="bottleneck width = (the width it keeps or reaches) / reduction")
     norm: NormName = "batch"
 
 
 class BottleneckBasicFusion(FusionBlock[BRBBBParams]):
-    """The paper's best fusion strategy (Table II): BRB (in -> out) then BB (out -> out)."""
+    """The paper's best fusion strategy (Table II): a bottleneck residual block, then a basic one."""
 
     name = "brb_bb"
     summary = "Bottleneck residual block + basic residual block (ResNet blocks)"
     Params = BRBBBParams
 
     def build(self, params: BRBBBParams, input_spec: FusionBlockInput) -> nn.Module:
-        out = input_spec.out_channels
+        width, out = input_spec.features.channels, input_spec.out_channels
+        if params.width_change == "basic":
+            return nn.Sequential(
+                BottleneckResidual(width, width, params.reduction, params.norm, reduce_from="input"),
+                BasicResidual(width, params.norm, out_ch=out),
+            )
         return nn.Sequential(
-            BottleneckResidual(input_spec.features.channels, out, params.reduction, params.norm),
+            BottleneckResidual(width, out, params.reduction, params.norm),
             BasicResidual(out, params.norm),
         )
 

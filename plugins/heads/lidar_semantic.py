@@ -8,13 +8,14 @@ from torch import nn
 from pyfu_registry.errors import SpecError
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import Head, PluginParams
-from pyfu_registry.layers import NormName, SemanticHead
+from pyfu_registry.layers import DPCWidth, NormName, SemanticHead
 from pyfu_registry.specs import FeatureSpec, HeadInput, HeadSpec
 
 
 class SemanticHeadParams(PluginParams):
     channels: int = Field(128, ge=1, description="channels of each LSFE/DPC branch")
     dpc_levels: int = Field(1, ge=0, description="coarsest levels that get a DPC instead of an LSFE")
+    dpc_width: DPCWidth = Field("input", description="DPC branches at the input's width (authors) or at channels")
     norm: NormName = "batch"
     init_from_lidar_head: bool = Field(
         False, description="start the head in a fresh fusion stage from the trained lidar backbone's "
@@ -43,7 +44,8 @@ class LidarSemanticHead(Head[SemanticHeadParams]):
         return self.late_fusion
 
     def build(self, params: SemanticHeadParams, input_spec: HeadInput) -> nn.Module:
-        return SemanticHead([s.channels for s in input_spec.pyramid], params.channels, params.dpc_levels, params.norm)
+        return SemanticHead([s.channels for s in input_spec.pyramid], params.channels, params.dpc_levels, params.norm,
+                            params.dpc_width)
 
 
 @hookimpl

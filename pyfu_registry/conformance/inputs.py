@@ -33,7 +33,7 @@ def default_input_spec(kind: str) -> InputSpec:
     if kind == "camera_backbone":
         return BackboneInput(channels=3, num_classes=BACKBONE_CLASSES)
     if kind == "fusion_block":
-        return FusionBlockInput(FeatureSpec(24, (2, 4)), out_channels=16)
+        return FusionBlockInput(FeatureSpec(24, (2, 4)), out_channels=18, primary_channels=12)
     if kind == "head":
         # The PFB's default output grids (DESIGN §4): one octave apart on both axes.
         return HeadInput((FeatureSpec(16, (2, 4)), FeatureSpec(24, (4, 8)), FeatureSpec(32, (8, 16))))
@@ -46,9 +46,11 @@ def input_summary(input_spec: InputSpec, sizes: tuple[Size, ...]) -> str:
     if isinstance(input_spec, BackboneInput):
         return f"{input_spec.channels}-channel image, num_classes {input_spec.num_classes}; {cases}"
     if isinstance(input_spec, FusionBlockInput):
-        total, secondary = input_spec.features.channels, input_spec.out_channels
-        return (f"{input_spec.features}: channels 0-{total - secondary - 1} primary, {total - secondary}-{total - 1} "
-                f"aligned secondary; expected output {input_spec.expected_output()}; {cases}")
+        total = input_spec.features.channels
+        primary = input_spec.primary_channels
+        layout = "one tensor" if primary is None else \
+            f"channels 0-{primary - 1} primary, {primary}-{total - 1} aligned secondary"
+        return f"{input_spec.features}: {layout}; expected output {input_spec.expected_output()}; {cases}"
     levels = ", ".join(str(level) for level in input_spec.pyramid)
     return f"PFB levels {levels}; {cases}"
 

@@ -9,10 +9,15 @@ channel 2 is 1.0 where the pixel has a point that lands in the image and 0.0 els
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
 
-from ..specs import Crop, Stride, output_size
+from ..specs import Crop, Size, Stride, output_size
+
+#: How features move between grids: bilinear, or nearest (the authors' two-way FPN and camera lookup).
+ResampleMode = Literal["bilinear", "nearest"]
 
 
 def pool_mapping(mapping: torch.Tensor, stride: Stride) -> torch.Tensor:
@@ -28,10 +33,20 @@ def pool_mapping(mapping: torch.Tensor, stride: Stride) -> torch.Tensor:
     return torch.cat([coords * present, present], dim=1)
 
 
-def sample_camera_features(features: torch.Tensor, mapping: torch.Tensor) -> torch.Tensor:
-    """Sample camera features (any stride) at the mapping's cells; cells without a point are 0."""
-    grid = mapping[:, :2].permute(0, 2, 3, 1).to(features.dtype)
-    sampled = F.grid_sample(features, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+def sample_camera_features(features: torch.Tensor, mapping: torch.Tensor, feature_stride: Stride,
+                           image_hw: Size, mode: ResampleMode = "bilinear") -> torch.Tensor:
+    """Sample camera features of ``feature_stride`` at the mapping's cells; cells without a point are 0.
+
+    The mapping's coordinates are normalised by the camera image (``image_hw``); a stride-``s``
+    map of ``n`` cells covers ``n * s`` pixels (``ceil`` sizes: 1248 for a 1241-pixel side at
+    stride 8), so they are rescaled to that extent first, and a point at pixel ``u`` reads cell
+    ``floor(u / s)``. ``mode="nearest"`` reads that cell's value (the authors' lookup), bilinear
+    interpolates between cell centres.
+    """
+    fh, fw = features.shape[-2:]
+    scale = mapping.new_tensor([image_hw[1] / (fw * feature_stride[1]), image_hw[0] / (fh * feature_stride[0])])
+    grid = ((mapping[:, :2].permute(0, 2, 3, 1) + 1.0) * scale - 1.0).to(features.dtype)
+    sampled = F.grid_sample(features, grid, mode=mode, padding_mode="zeros", align_corners=False)
     return sampled * mapping[:, 2:3].to(sampled.dtype)
 
 
@@ -61,8 +76,10 @@ def resample_to_crop(features: torch.Tensor, feature_stride: Stride, crop: Crop,
     return F.grid_sample(features, grid, mode="bilinear", padding_mode="border", align_corners=False)
 
 
-def resample_to_size(features: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """Bilinear resampling between neighbouring grids of the same crop (identity when equal)."""
+def resample_to_size(features: torch.Tensor, size: tuple[int, int], mode: ResampleMode = "bilinear") -> torch.Tensor:
+    """Resampling between neighbouring grids of the same crop (identity when equal)."""
     if tuple(features.shape[-2:]) == tuple(size):
         return features
+    if mode == "nearest":
+        return F.interpolate(features, size=size, mode="nearest")
     return F.interpolate(features, size=size, mode="bilinear", align_corners=False)

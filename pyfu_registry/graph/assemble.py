@@ -16,7 +16,8 @@ from ..recipe.schema import BackboneRef, Recipe
 from ..registry import Registry
 from ..specs import Size
 from .guard import ContractGuard, attach_guard
-from .modules import FusionModule, FusionNetwork, PyFuModel, PyramidFusionBackbone
+from ..layers import InvertedResidual, TwoWayFPN
+from .modules import FusionModule, FusionNetwork, PyFuModel, PyramidFusionBackbone, TwoWayAggregation
 from .validate import FusionModulePlan, GraphPlan, ResolvedPlugin, validate_recipe
 
 log = logging.getLogger(__name__)
@@ -35,14 +36,31 @@ def _build(plan: GraphPlan, resolved: ResolvedPlugin, input_spec: object, spec: 
 
 
 def _fusion_module(plan: GraphPlan, module: FusionModulePlan) -> FusionModule:
-    """The plan's fusion module with its block built; ``grid_index`` picks its pooled mapping."""
+    """The plan's fusion module with its block and aligning IRB built; ``grid_index`` picks its pooled mapping."""
+    config = plan.recipe.model.fusion_module
     block = _build(plan, module.block, module.block_input, module.block_input.expected_output(), "crop", plan.crop.size)
+    align = None
+    if module.align_channels is not None:
+        a = config.align
+        align = InvertedResidual(module.secondary.channels, module.align_channels, a.expansion,
+                                 expand_from=a.expand_from, kernel=a.kernel, shortcut=a.shortcut)
     return FusionModule(
-        block=block, crop=plan.crop, grid_stride=module.grid_stride, grid_index=plan.grids.index(module.grid_stride),
-        secondary_channels=module.secondary.channels, channels=module.channels,
-        primary_stride=module.primary.stride, primary_on_grid=module.primary_on_grid,
-        secondary_stride=module.secondary.stride, secondary_is_camera=module.secondary_is_camera,
+        block=block, align=align, crop=plan.crop, grid_stride=module.grid_stride,
+        grid_index=plan.grids.index(module.grid_stride),
+        primary_stride=None if module.primary_on_grid else module.primary.stride,
+        secondary_stride=None if module.secondary_on_grid else module.secondary.stride,
+        secondary_is_camera=module.secondary_is_camera, camera_hw=plan.graph_input.camera_hw,
+        sampling=config.sampling,
     )
+
+
+def _neck(plan: GraphPlan) -> TwoWayFPN | TwoWayAggregation:
+    """The PFB's two-way FPN: with laterals (the authors') or over the fused levels as they are."""
+    neck = plan.recipe.model.fusion.neck  # type: ignore[union-attr]
+    assert plan.neck_channels is not None
+    if neck.laterals:
+        return TwoWayFPN([m.channels for m in plan.levels], plan.neck_channels, resample=neck.resample)
+    return TwoWayAggregation(plan.neck_channels, len(plan.levels), neck.resample)
 
 
 def _load_checkpoint(module: nn.Module, path: str | None, what: str, strict: bool = False) -> None:
@@ -69,11 +87,12 @@ def assemble(plan: GraphPlan, load_checkpoints: bool = True) -> PyFuModel:
     if plan.classifier_input is not None and plan.camera is not None:
         pfb = head = None
         if plan.levels:
-            pfb = PyramidFusionBackbone([_fusion_module(plan, m) for m in plan.levels], plan.levels[0].channels)
+            pfb = PyramidFusionBackbone([_fusion_module(plan, m) for m in plan.levels], _neck(plan))
             head = _build(plan, plan.head, plan.head_input, plan.head_spec, "crop", plan.crop.size)
         late = [_fusion_module(plan, m) for m in plan.late]
-        fusion_network = FusionNetwork(plan.crop, plan.grids, pfb, head, late, plan.classifier_input.channels,
-                                       plan.num_classes)
+        sources = [(m.primary_source, m.secondary_source) for m in plan.late]
+        fusion_network = FusionNetwork(plan.crop, plan.grids, pfb, head, late, sources,  # type: ignore[arg-type]
+                                       plan.classifier_input.channels, plan.num_classes)
     model = PyFuModel(lidar, camera, fusion_network, plan.crop, plan.variant)
     if load_checkpoints:
         _load_checkpoint(model, model_config.checkpoint, "model", strict=True)

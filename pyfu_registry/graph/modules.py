@@ -3,79 +3,114 @@ Backbone, the fusion network (PFB + head + late fusion + classifier) and the ful
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from ..geometry.resample import pool_mapping, resample_to_crop, sample_camera_features
+from ..geometry.resample import (ResampleMode, pool_mapping, resample_to_crop, resample_to_size,
+                                 sample_camera_features)
 from ..interfaces import BackboneFeatures
-from ..layers import ConvNormAct, InvertedResidual, two_way_aggregate
-from ..specs import Crop, Stride
+from ..layers import ConvNormAct, TwoWayFPN, two_way_aggregate
+from ..specs import Crop, Stride, output_size
 
 
 class FusionModule(nn.Module):
-    """Paper Fig. 3: bring both inputs onto the crop grid, align the secondary one with an IRB,
-    concatenate (primary first) and apply the recipe's fusion block.
+    """Paper Fig. 3: bring both inputs onto the output grid of the crop, align the secondary one
+    with an IRB (where it has one), concatenate (primary first) and apply the recipe's block.
 
-    The primary input is range-view features at ``primary_stride`` (cropped and bilinearly
-    resampled) or, with ``primary_on_grid``, already on the output grid; the secondary is camera
-    features (sampled through the projection mapping) or range-view features (cropped and
-    resampled, no transformation). The aligning IRB expands
-    4x its *output* channels (the paper does not say; 4x the wider side would give 8192 hidden
-    channels at PSPNet's 2048-channel tap, 18.6 M parameters for one PFB level).
+    A range-view input at ``primary_stride`` / ``secondary_stride`` is cropped and bilinearly
+    resampled; camera features are sampled through the projection mapping (``sampling``:
+    ``bilinear`` at the grid's pooled mapping, or ``nearest``: the containing camera cell at the
+    full-resolution crop, aligned there, then nearest-resized to the grid, as the authors do);
+    an input ``on_grid`` is used as it is. ``align`` is ``None`` where the secondary has no IRB.
     """
 
-    def __init__(self, block: nn.Module, crop: Crop, grid_stride: Stride, grid_index: int, secondary_channels: int,
-                 channels: int, primary_stride: Stride, primary_on_grid: bool, secondary_stride: Stride,
-                 secondary_is_camera: bool) -> None:
+    def __init__(self, block: nn.Module, align: nn.Module | None, crop: Crop, grid_stride: Stride, grid_index: int,
+                 primary_stride: Stride | None, secondary_stride: Stride | None, secondary_is_camera: bool,
+                 camera_hw: tuple[int, int], sampling: ResampleMode = "bilinear") -> None:
         super().__init__()
         self.crop, self.grid_stride, self.grid_index = crop, tuple(grid_stride), grid_index
-        self.primary_stride, self.primary_on_grid = tuple(primary_stride), primary_on_grid
-        self.secondary_stride, self.secondary_is_camera = tuple(secondary_stride), secondary_is_camera
-        self.align = InvertedResidual(secondary_channels, channels, expand_from="output")
+        self.primary_stride = None if primary_stride is None else tuple(primary_stride)
+        self.secondary_stride = None if secondary_stride is None else tuple(secondary_stride)
+        self.secondary_is_camera, self.camera_hw, self.sampling = secondary_is_camera, tuple(camera_hw), sampling
+        self.align = align
         self.block = block
 
-    def forward(self, primary: torch.Tensor, secondary: torch.Tensor, mapping: torch.Tensor | None) -> torch.Tensor:
-        if not self.primary_on_grid:
+    def _aligned(self, x: torch.Tensor) -> torch.Tensor:
+        return x if self.align is None else self.align(x)
+
+    def _camera(self, features: torch.Tensor, mapping: torch.Tensor, full_mapping: torch.Tensor) -> torch.Tensor:
+        assert self.secondary_stride is not None
+        if self.sampling == "bilinear":
+            return self._aligned(sample_camera_features(features, mapping, self.secondary_stride, self.camera_hw))
+        full = self._aligned(sample_camera_features(features, full_mapping, self.secondary_stride, self.camera_hw,
+                                                    "nearest"))
+        return resample_to_size(full, output_size(self.crop.size, self.grid_stride), "nearest")
+
+    def forward(self, primary: torch.Tensor, secondary: torch.Tensor, mapping: torch.Tensor | None,
+                full_mapping: torch.Tensor | None = None) -> torch.Tensor:
+        if self.primary_stride is not None:
             primary = resample_to_crop(primary, self.primary_stride, self.crop, self.grid_stride)
         if self.secondary_is_camera:
             assert mapping is not None, "camera fusion needs the projection mapping"
-            secondary = sample_camera_features(secondary, mapping)
+            secondary = self._camera(secondary, mapping, mapping if full_mapping is None else full_mapping)
         else:
-            secondary = resample_to_crop(secondary, self.secondary_stride, self.crop, self.grid_stride)
-        return self.block(torch.cat([primary, self.align(secondary)], dim=1))
+            if self.secondary_stride is not None:
+                secondary = resample_to_crop(secondary, self.secondary_stride, self.crop, self.grid_stride)
+            secondary = self._aligned(secondary)
+        return self.block(torch.cat([primary, secondary], dim=1))
 
 
 class PyramidFusionBackbone(nn.Module):
-    """One fusion module per level, then bottom-up + top-down aggregation, summed, 3x3 conv."""
+    """One fusion module per level, then the two-way FPN over the fused levels (``neck``)."""
 
-    def __init__(self, modules: list[FusionModule], channels: int) -> None:
+    def __init__(self, modules: list[FusionModule], neck: TwoWayFPN | TwoWayAggregation) -> None:
         super().__init__()
         self.fusion_modules = nn.ModuleList(modules)
-        self.outputs = nn.ModuleList(ConvNormAct(channels, channels, 3) for _ in modules)
+        self.neck = neck
 
     def forward(self, lidar_taps: tuple[torch.Tensor, ...], camera_taps: tuple[torch.Tensor, ...],
-                mappings: list[torch.Tensor]) -> list[torch.Tensor]:
-        fused = [m(lidar_taps[k], camera_taps[k], mappings[m.grid_index]) for k, m in enumerate(self.fusion_modules)]
-        return two_way_aggregate(fused, fused, self.outputs)
+                mappings: list[torch.Tensor], full_mapping: torch.Tensor | None = None) -> list[torch.Tensor]:
+        fused = [m(lidar_taps[k], camera_taps[k], mappings[m.grid_index], full_mapping)
+                 for k, m in enumerate(self.fusion_modules)]
+        return self.neck(fused)
+
+
+class TwoWayAggregation(nn.Module):
+    """The two-way FPN without laterals: the fused levels (one width) enter both paths as they are."""
+
+    def __init__(self, channels: int, levels: int, resample: ResampleMode = "bilinear") -> None:
+        super().__init__()
+        self.resample = resample
+        self.outputs = nn.ModuleList(ConvNormAct(channels, channels, 3) for _ in range(levels))
+
+    def forward(self, features: list[torch.Tensor]) -> list[torch.Tensor]:
+        return two_way_aggregate(features, features, self.outputs, self.resample)
+
+
+#: Where each late-fusion module's inputs come from, by the plan's source names.
+LateSource = Literal["lidar_backbone.final", "camera_backbone.final", "head", "previous"]
 
 
 class FusionNetwork(nn.Module):
     """Everything trained in the fusion stage: PFB (optional), head, late fusion, classifier.
 
-    Returns class logits at stride (1, 1) of the overlap crop. ``grids`` are the plan's distinct
-    module grids; each module reads its pooled mapping by its ``grid_index``.
+    Returns class logits on the overlap crop (upsampled from the classifier's grid when that is
+    coarser than (1, 1)). ``grids`` are the plan's distinct module grids; each module reads its
+    pooled mapping by its ``grid_index``. ``late_sources`` says, per late-fusion module, which
+    tensors it fuses (primary, secondary).
     """
 
     def __init__(self, crop: Crop, grids: tuple[Stride, ...], pfb: PyramidFusionBackbone | None,
-                 head: nn.Module | None, late_fusion: list[FusionModule], classifier_channels: int,
+                 head: nn.Module | None, late_fusion: list[FusionModule],
+                 late_sources: list[tuple[LateSource, LateSource]], classifier_channels: int,
                  num_classes: int) -> None:
         super().__init__()
         self.crop, self.grids = crop, tuple(tuple(g) for g in grids)
         self.pfb, self.head = pfb, head
         self.late_fusion = nn.ModuleList(late_fusion)
+        self.late_sources = [tuple(pair) for pair in late_sources]
         self.classifier = nn.Conv2d(classifier_channels, num_classes, 1)
 
     def pool_mappings(self, mapping: torch.Tensor) -> list[torch.Tensor]:
@@ -83,23 +118,29 @@ class FusionNetwork(nn.Module):
         return [pool_mapping(mapping, g) for g in self.grids]
 
     def pyramid_backbone(self, lidar: BackboneFeatures, camera: BackboneFeatures,
-                         mappings: list[torch.Tensor]) -> list[torch.Tensor] | None:
+                         mappings: list[torch.Tensor], mapping: torch.Tensor | None = None) -> list[torch.Tensor] | None:
         """PFB: the fused multi-scale levels (None without a PFB)."""
-        return None if self.pfb is None else self.pfb(lidar.pyramid, camera.pyramid, mappings)
+        return None if self.pfb is None else self.pfb(lidar.pyramid, camera.pyramid, mappings, mapping)
 
     def pyramid_head(self, levels: list[torch.Tensor] | None, lidar: BackboneFeatures, camera: BackboneFeatures,
-                     mappings: list[torch.Tensor]) -> torch.Tensor:
-        """PFH: head over the levels, two late-fusion modules (camera final, then lidar final), classifier;
-        without a PFB (the LF baseline) one module fuses the lidar decoder's features with the camera's."""
-        features = lidar.final if levels is None else self.head(levels)
-        for module, secondary in zip(self.late_fusion, (camera.final, lidar.final)):
-            features = module(features, secondary, mappings[module.grid_index])
+                     mappings: list[torch.Tensor], mapping: torch.Tensor | None = None) -> torch.Tensor:
+        """PFH: head over the levels, the late-fusion modules in the plan's order, classifier; without a
+        PFB (the LF baseline) one module fuses the lidar decoder's features with the camera's."""
+        sources: dict[str, torch.Tensor | None] = {
+            "lidar_backbone.final": lidar.final, "camera_backbone.final": camera.final,
+            "head": None if levels is None else self.head(levels)}
+        features = sources["head"]
+        for module, (primary, secondary) in zip(self.late_fusion, self.late_sources):
+            first = features if primary == "previous" else sources[primary]
+            features = module(first, sources[secondary], mappings[module.grid_index], mapping)
+        assert features is not None
         logits = self.classifier(features)
-        return F.interpolate(logits, size=self.crop.size, mode="bilinear", align_corners=False)
+        return resample_to_size(logits, self.crop.size)
 
     def forward(self, lidar: BackboneFeatures, camera: BackboneFeatures, mapping: torch.Tensor) -> torch.Tensor:
         mappings = self.pool_mappings(mapping)
-        return self.pyramid_head(self.pyramid_backbone(lidar, camera, mappings), lidar, camera, mappings)
+        return self.pyramid_head(self.pyramid_backbone(lidar, camera, mappings, mapping), lidar, camera, mappings,
+                                 mapping)
 
 
 class PyFuOutput(NamedTuple):

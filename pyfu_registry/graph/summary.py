@@ -38,22 +38,26 @@ def graph_nodes(plan: GraphPlan) -> list[Node]:
                           ("camera_image",), _backbone_outputs(plan.camera_spec), "camera_backbone"))
     for k, module in enumerate(plan.levels):
         nodes.append(Node(module.name, format_path(module.path), module.block.info.qualified_name, "crop",
-                          (f"lidar_backbone.pyramid[{k}]", f"camera_backbone.pyramid[{k}]", "mapping"),
+                          (module.primary_source, module.secondary_source, "mapping"),
                           {"fused": FeatureSpec(module.channels, module.grid_stride)},
                           f"fusion_network.pfb.fusion_modules.{k}"))
     if plan.levels:
-        nodes.append(Node("pfb.aggregation", "model.fusion", None, "crop",
+        nodes.append(Node("pfb.aggregation", "model.fusion.neck", None, "crop",
                           tuple(f"{m.name}.fused" for m in plan.levels),
-                          {f"level{k}": FeatureSpec(m.channels, m.grid_stride) for k, m in enumerate(plan.levels)},
-                          "fusion_network.pfb.outputs"))
+                          {f"level{k}": FeatureSpec(plan.neck_channels or m.channels, m.grid_stride)
+                           for k, m in enumerate(plan.levels)},
+                          "fusion_network.pfb.neck"))
     if plan.head and plan.head_spec:
         nodes.append(Node("head", plan.head.where, plan.head.info.qualified_name, "crop",
                           tuple(f"pfb.aggregation.level{k}" for k in range(len(plan.levels))),
                           {"features": plan.head_spec.features}, "fusion_network.head"))
-    previous = "head.features" if plan.head else "lidar_backbone.final"
-    for k, (module, secondary) in enumerate(zip(plan.late, ("camera_backbone.final", "lidar_backbone.final"))):
+    previous = "head.features" if plan.head else ""
+    for k, module in enumerate(plan.late):
+        names = {"head": "head.features", "previous": previous}
+        inputs = tuple(names.get(source, source) for source in (module.primary_source, module.secondary_source))
         nodes.append(Node(module.name, format_path(module.path), module.block.info.qualified_name, "crop",
-                          (previous, secondary, "mapping"), {"fused": FeatureSpec(module.channels, module.grid_stride)},
+                          (*inputs, "mapping") if module.secondary_is_camera else inputs,
+                          {"fused": FeatureSpec(module.channels, module.grid_stride)},
                           f"fusion_network.late_fusion.{k}"))
         previous = f"{module.name}.fused"
     if plan.classifier_input is not None:

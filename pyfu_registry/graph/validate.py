@@ -40,23 +40,42 @@ class ResolvedPlugin:
 
 @dataclass(frozen=True)
 class FusionModulePlan:
-    """One fusion module: primary range-view input, secondary input, block, output grid.
+    """One fusion module: which tensors it fuses, how each reaches the output grid, its block.
 
-    ``primary_on_grid``: the primary input is already on the output grid (a PFB head's or the
-    previous late-fusion module's features); otherwise it is cropped and resampled from
-    ``primary.stride``.
+    ``primary_source`` / ``secondary_source`` name the tensors (``lidar_backbone.pyramid[0]``,
+    ``camera_backbone.final``, ``head``, ``previous`` = the late-fusion module before it). A
+    backbone tensor is moved onto the grid (lidar: cropped and resampled from its stride; camera:
+    sampled through the projection mapping); ``head`` and ``previous`` are on the grid already.
+    ``align_channels``: the IRB's output width for the secondary input, None where it has no
+    IRB (the head's features in the authors' second late-fusion module).
     """
 
     name: str
     path: RecipePath
+    primary_source: str
     primary: FeatureSpec
-    primary_on_grid: bool
+    secondary_source: str
     secondary: FeatureSpec
-    secondary_is_camera: bool
+    align_channels: int | None
     channels: int
     grid_stride: Stride
     block: ResolvedPlugin
     block_input: FusionBlockInput
+
+    @property
+    def primary_on_grid(self) -> bool:
+        """The primary input is on the output grid already (no crop, no resampling)."""
+        return not self.primary_source.startswith("lidar_backbone.")
+
+    @property
+    def secondary_is_camera(self) -> bool:
+        """The secondary input is camera features (sampled through the projection mapping)."""
+        return self.secondary_source.startswith("camera_backbone.")
+
+    @property
+    def secondary_on_grid(self) -> bool:
+        """The secondary input is on the output grid already."""
+        return self.secondary_source in ("head", "previous")
 
 
 @dataclass
@@ -76,6 +95,7 @@ class GraphPlan:
     head: ResolvedPlugin | None = None
     head_input: HeadInput | None = None
     head_spec: HeadSpec | None = None
+    neck_channels: int | None = None
     late: list[FusionModulePlan] = field(default_factory=list)
     classifier_input: FeatureSpec | None = None
 
@@ -150,18 +170,25 @@ class _Validator:
         return None if breaches else spec
 
 
-def _fusion_module(v: _Validator, name: str, path: RecipePath, primary: FeatureSpec, secondary: FeatureSpec,
-                   channels: int, grid: Stride, block_ref: PluginRef, *, primary_on_grid: bool,
-                   secondary_is_camera: bool) -> FusionModulePlan | None:
-    """Plan one fusion module: concat(primary, aligned secondary) -> block -> ``channels``."""
+def _fusion_module(v: _Validator, name: str, path: RecipePath, grid: Stride, block_ref: PluginRef,
+                   primary: tuple[str, FeatureSpec], secondary: tuple[str, FeatureSpec], *, align: bool,
+                   channels: int | None) -> FusionModulePlan | None:
+    """Plan one fusion module: concat(primary, aligned secondary) -> block -> its output width
+    (``channels``, or ``model.fusion_module.width`` x the concatenation)."""
+    config = v.recipe.model.fusion_module
     block = v.resolve("fusion_block", block_ref, (*path, "block"))
     if block is None:
         return None
-    block_input = FusionBlockInput(FeatureSpec(primary.channels + channels, grid), channels)
+    align_channels = None
+    if align:
+        align_channels = primary[1].channels if config.align.channels == "primary" else config.align.channels
+    concat = primary[1].channels + (align_channels or secondary[1].channels)
+    out = channels or max(int(round(config.width * concat)), 1)
+    block_input = FusionBlockInput(FeatureSpec(concat, grid), out, primary[1].channels)
     if v.spec(block, block_input) is None:
         return None
-    return FusionModulePlan(name, path, primary, primary_on_grid, secondary, secondary_is_camera, channels, grid,
-                            block, block_input)
+    return FusionModulePlan(name, path, primary[0], primary[1], secondary[0], secondary[1], align_channels, out,
+                            grid, block, block_input)
 
 
 def _check_grids(v: _Validator, fusion: FusionConfig, lidar_spec: BackboneSpec) -> list[Stride]:
@@ -241,12 +268,12 @@ def validate_recipe(recipe: Recipe, registry: Registry | None = None) -> GraphPl
 
 
 def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
-    """PFB levels, head and late fusion, given both backbone specs."""
+    """PFB levels, neck, head and late fusion, given both backbone specs."""
     model = plan.recipe.model
     lidar_spec, camera_spec = plan.lidar_spec, plan.camera_spec
     assert camera_spec is not None
+    head_features: FeatureSpec | None = None
     finest: Stride | None = None
-    features: FeatureSpec | None = None
     if model.fusion is not None:
         fusion = model.fusion
         levels = len(fusion.levels)
@@ -260,48 +287,79 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
             return
         grids = _check_grids(v, fusion, lidar_spec)
         for k, (level, grid) in enumerate(zip(fusion.levels, grids)):
-            module = _fusion_module(v, f"pfb.level{k}", ("model", "fusion", "levels", k), lidar_spec.pyramid[k],
-                                    camera_spec.pyramid[k], fusion.channels, grid, level.block,
-                                    primary_on_grid=False, secondary_is_camera=True)
+            module = _fusion_module(v, f"pfb.level{k}", ("model", "fusion", "levels", k), grid, level.block,
+                                    (f"lidar_backbone.pyramid[{k}]", lidar_spec.pyramid[k]),
+                                    (f"camera_backbone.pyramid[{k}]", camera_spec.pyramid[k]),
+                                    align=True, channels=fusion.channels)
             if module:
                 plan.levels.append(module)
-        if len(plan.levels) != levels or model.head is None:
+        if len(plan.levels) != levels:
+            return
+        plan.neck_channels = _check_neck(v, fusion, plan.levels)
+        if plan.neck_channels is None or model.head is None:
             return
         head = v.resolve("head", model.head, ("model", "head"))
         if head is None:
             return
         plan.head = head
-        plan.head_input = HeadInput(tuple(FeatureSpec(fusion.channels, g) for g in grids))
+        plan.head_input = HeadInput(tuple(FeatureSpec(plan.neck_channels, g) for g in grids))
         head_spec = v.spec(head, plan.head_input)
         if not isinstance(head_spec, HeadSpec):
             return
         plan.head_spec = head_spec
-        features, finest = head_spec.features, grids[0]
+        head_features, finest = head_spec.features, grids[0]
         if not head_spec.late_fusion:
             if model.late_fusion is not None:
                 v.problem(("model", "late_fusion"), f"is configured, but head {head.info.qualified_name} does not "
                                                "request late fusion", "remove model.late_fusion (set it to null)")
-            plan.classifier_input = features
+            plan.classifier_input = head_features
             return
+    _plan_late_fusion(v, plan, head_features, finest)
+
+
+def _plan_late_fusion(v: _Validator, plan: GraphPlan, head_features: FeatureSpec | None, finest: Stride | None) -> None:
+    """The late-fusion modules in the recipe's order (one module, lidar + camera ``final``, without a PFB)."""
+    model, lidar_spec, camera_spec = plan.recipe.model, plan.lidar_spec, plan.camera_spec
+    assert camera_spec is not None
     late = model.late_fusion or LateFusionConfig()
-    channels = late.channels or (model.fusion.channels if model.fusion else 128)
-    if finest is None:  # late fusion alone: S is the lidar decoder's features cropped to the overlap
-        finest = tuple(late.grid_stride or lidar_spec.final.stride)  # type: ignore[assignment]
-        features = lidar_spec.final
-    assert features is not None and finest is not None
-    first = _fusion_module(v, "late_fusion.camera", ("model", "late_fusion"), features, camera_spec.final, channels,
-                           finest, late.block, primary_on_grid=model.fusion is not None, secondary_is_camera=True)
-    if model.fusion is None:  # LF baseline (paper Table I): one module, lidar final + camera final
-        if first:
-            plan.late = [first]
-            plan.classifier_input = FeatureSpec(channels, finest)
-        return
-    second = _fusion_module(v, "late_fusion.lidar", ("model", "late_fusion"), FeatureSpec(channels, finest),
-                            lidar_spec.final, channels, finest, late.block, primary_on_grid=True,
-                            secondary_is_camera=False)
-    if first and second:
-        plan.late = [first, second]
-        plan.classifier_input = FeatureSpec(channels, finest)
+    path: RecipePath = ("model", "late_fusion")
+    lidar_final = ("lidar_backbone.final", lidar_spec.final)
+    camera_final = ("camera_backbone.final", camera_spec.final)
+    grid: Stride = finest or tuple(late.grid_stride or (1, 1))  # type: ignore[assignment]
+
+    def module(name: str, primary: tuple[str, FeatureSpec], secondary: tuple[str, FeatureSpec],
+               align: bool = True) -> FusionModulePlan | None:
+        return _fusion_module(v, name, path, grid, late.block, primary, secondary, align=align, channels=late.channels)
+
+    if head_features is None or late.order == "decoders_first":
+        first = module("late_fusion.decoders", lidar_final, camera_final)
+        second = None if head_features is None or first is None else \
+            module("late_fusion.pyramid", ("previous", FeatureSpec(first.channels, grid)),
+                   ("head", head_features), align=False)
+    else:
+        first = module("late_fusion.camera", ("head", head_features), camera_final)
+        second = None if first is None else \
+            module("late_fusion.lidar", ("previous", FeatureSpec(first.channels, grid)), lidar_final)
+    planned = [m for m in (first, second) if m is not None]
+    if len(planned) == (1 if head_features is None else 2):
+        plan.late = planned
+        plan.classifier_input = FeatureSpec(planned[-1].channels, grid)
+
+
+def _check_neck(v: _Validator, fusion: FusionConfig, levels: list[FusionModulePlan]) -> int | None:
+    """The two-way FPN's width; without laterals the fused levels must share one width (None: a problem)."""
+    neck = fusion.neck
+    if neck.laterals:
+        return neck.channels or levels[0].channels
+    widths = sorted({m.channels for m in levels})
+    path = ("model", "fusion", "neck")
+    if len(widths) > 1 or (neck.channels is not None and neck.channels != widths[0]):
+        got = ", ".join(f"level {k}: {m.channels}" for k, m in enumerate(levels))
+        v.problem(path, f"without laterals the fused levels enter the two-way FPN as they are, so they need one "
+                        f"width{'' if neck.channels is None else f' equal to neck.channels {neck.channels}'}; got {got}",
+                  "set model.fusion.neck.laterals: true, or a fixed width model.fusion.channels")
+        return None
+    return widths[0]
 
 
 def _resolve_remaining(v: _Validator, recipe: Recipe) -> None:

@@ -63,28 +63,80 @@ class LevelConfig(Section):
     block: PluginRef = PluginRef(name="irb")
 
 
-class FusionConfig(Section):
-    """The Pyramid Fusion Backbone: one fusion module per level, then two-way aggregation.
+class AlignConfig(Section):
+    """The IRB that aligns a fusion module's backbone input (camera features; in the
+    ``head_first`` late fusion also the lidar ``final``) before the concatenation.
 
-    ``levels`` replaces a base recipe's list whole (lists are never merged by ``extends``):
-    a recipe that gives one level gets a one-level PFB.
+    Defaults follow the authors' code (``make_inv_block``): every kernel 1x1, hidden width 1.0x
+    the *input*, no skip, output = the primary (lidar) input's channels. The form this project
+    used before: ``{channels: 128, expansion: 4, expand_from: output, kernel: 3, shortcut: true}``.
     """
 
-    channels: int = Field(128, ge=1)
+    channels: Literal["primary"] | PositiveInt = "primary"
+    expansion: float = Field(1.0, gt=0)
+    expand_from: Literal["input", "output", "wider"] = "input"
+    kernel: Literal[1, 3] = 1
+    shortcut: bool = False
+
+
+class FusionModuleConfig(Section):
+    """How every fusion module (PFB levels and late fusion) is built.
+
+    ``width``: a block outputs ``width`` x its concatenated input (the authors: 0.75, so 36 / 60 /
+    168 at the three levels with EfficientNet-B1 taps, 288 and 432 in the head) unless
+    ``model.fusion.channels`` / ``model.late_fusion.channels`` fix a width. ``sampling``: camera
+    features are read at the pooled mapping of each grid, bilinearly (``bilinear``), or the
+    authors' way (``nearest``): the containing cell at the full-resolution crop, aligned there,
+    then nearest-resized to the grid.
+    """
+
+    align: AlignConfig = AlignConfig()
+    width: float = Field(0.75, gt=0)
+    sampling: Literal["bilinear", "nearest"] = "bilinear"
+
+
+class NeckConfig(Section):
+    """The PFB's two-way FPN over the fused levels (the authors' ``TWOWAYFPN``).
+
+    ``laterals``: separate 1x1 laterals for the top-down and the bottom-up path to ``channels``
+    (192 in the authors' code), both paths summed, then a 3x3 convolution; without laterals the
+    fused levels enter both paths as they are (then they must share one width, and ``channels``
+    is that width or null). ``resample``: nearest as the authors, or bilinear.
+    """
+
+    channels: PositiveInt | None = 192
+    laterals: bool = True
+    resample: Literal["nearest", "bilinear"] = "nearest"
+
+
+class FusionConfig(Section):
+    """The Pyramid Fusion Backbone: one fusion module per level, then the two-way FPN (``neck``).
+
+    ``levels`` replaces a base recipe's list whole (lists are never merged by ``extends``):
+    a recipe that gives one level gets a one-level PFB. ``channels``: a fixed output width of
+    every level's block; null (the default) applies ``model.fusion_module.width``.
+    """
+
+    channels: PositiveInt | None = None
+    neck: NeckConfig = NeckConfig()
     levels: list[LevelConfig]
 
 
 class LateFusionConfig(Section):
-    """The two late-fusion modules of the Pyramid Fusion Head (camera final, then lidar final);
-    without a PFB (the LF baseline) one module: lidar final fused with camera final.
+    """The late-fusion modules of the Pyramid Fusion Head.
 
-    ``channels`` defaults to the PFB's channels; ``grid_stride`` is for late fusion alone (no
-    PFB), where it defaults to the lidar backbone's ``final`` stride; with a PFB it is refused,
-    since late fusion then works on the finest PFB grid.
+    ``order``: ``decoders_first`` (the authors' code): the lidar decoder's ``final`` fused with
+    the camera's ``final`` (the LF module of Table I), then that fused with the head's features
+    (no IRB, no camera input); ``head_first``: the head's features fused with the camera's
+    ``final``, then with the lidar's ``final`` (both aligned). Without a PFB (the LF baseline)
+    one module: lidar ``final`` with camera ``final``. ``channels``: a fixed output width; null
+    applies ``model.fusion_module.width``. ``grid_stride`` is for late fusion alone (default
+    (1, 1) of the crop); with a PFB late fusion works on the finest PFB grid.
     """
 
     block: PluginRef = PluginRef(name="irb")
-    channels: int | None = Field(None, ge=1)
+    order: Literal["decoders_first", "head_first"] = "decoders_first"
+    channels: PositiveInt | None = None
     grid_stride: GridStride | None = None
 
 
@@ -100,6 +152,7 @@ class ModelConfig(Section):
     num_classes: int = Field(20, ge=2)
     lidar_backbone: BackboneRef
     camera_backbone: BackboneRef | None = None
+    fusion_module: FusionModuleConfig = FusionModuleConfig()
     fusion: FusionConfig | None = None
     head: PluginRef | None = None
     late_fusion: LateFusionConfig | None = None

@@ -40,19 +40,22 @@ model:
   num_classes: 15                      # 14 grouped classes + ignore
   lidar_backbone:
     name: efficientps_rv
-    params: {fpn_channels: 128, head_channels: 128}
+    # the authors' encoder: no squeeze-excitation, leaky ReLU (in-place ABN), BN eps 1e-3, no stochastic depth;
+    # semantic head 64 per branch: final = 192 channels
+    params: {fpn_channels: 128, head_channels: 64, squeeze_excitation: false, activation: leaky_relu, bn_eps: 0.001,
+             stochastic_depth: 0.0}
   camera_backbone:
     name: efficientps
     num_classes: 20                    # Cityscapes classes of the pretrained camera backbone
   fusion:
-    channels: 128
+    # Each tap fused at the next-finer tap's stride (the authors' code); widths 0.75x the concatenation.
     levels:
-      - {grid_stride: [1, 2], block: {name: brb_bb}}
-      - {grid_stride: [2, 4], block: {name: brb_bb}}
-      - {grid_stride: [4, 8], block: {name: brb_bb}}
+      - {grid_stride: [1, 1], block: {name: brb_bb}}
+      - {grid_stride: [1, 4], block: {name: brb_bb}}
+      - {grid_stride: [2, 8], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
-    params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
+    params: {channels: 96, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
   late_fusion:
     block: {name: brb_bb}
 train:

@@ -5,7 +5,7 @@ description: PandaSet, PFB (BRB+BB), EfficientPS camera backbone at full resolut
 model:
   head:
     name: lidar_semantic
-    params: {channels: 128, dpc_levels: 1}
+    params: {channels: 96, dpc_levels: 1}
   late_fusion: null
 train:
   out_dir: runs/paper/pandaset_pfb_efficientps

@@ -5,7 +5,7 @@ description: PandaSet, PFB + PFH (BRB+BB), PSPNet camera backbone on the 2x down
 model:
   head:
     name: pyramid_fusion
-    params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
+    params: {channels: 96, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
   late_fusion:
     block: {name: brb_bb}
 train:

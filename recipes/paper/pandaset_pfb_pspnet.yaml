@@ -10,7 +10,7 @@ model:
     num_classes: 20
   head:
     name: lidar_semantic
-    params: {channels: 128, dpc_levels: 1}
+    params: {channels: 96, dpc_levels: 1}
   late_fusion: null
 train:
   out_dir: runs/paper/pandaset_pfb_pspnet

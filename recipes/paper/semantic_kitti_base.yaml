@@ -32,21 +32,24 @@ data:
 model:
   num_classes: 20                      # 19 classes + ignore
   lidar_backbone:
-    name: efficientps_rv               # B1, stages 3, 4, 6 tapped at (1,4), (2,8), (4,16); FPN/head 128
-    params: {fpn_channels: 128, head_channels: 128}
+    name: efficientps_rv               # B1, stages 3, 4, 6 tapped at (1,4), (2,8), (4,16); FPN 128
+    # the authors' encoder: no squeeze-excitation, leaky ReLU (in-place ABN), BN eps 1e-3, no stochastic depth;
+    # semantic head 64 per branch: final = 192 channels
+    params: {fpn_channels: 128, head_channels: 64, squeeze_excitation: false, activation: leaky_relu, bn_eps: 0.001,
+             stochastic_depth: 0.0}
   camera_backbone:
     name: efficientps                  # B5, FPN 256 on stages 3, 4, 6, 9, full semantic head; taps 3, 4, 6
     num_classes: 20                    # Cityscapes training classes + ignore (KITTI semantic benchmark)
   fusion:
-    channels: 128
-    # Grids one octave finer horizontally than the lidar taps (DESIGN §4).
+    # Each tap fused at the next-finer tap's stride (the authors' code): (1,1), (1,4), (2,8);
+    # block widths 0.75x the concatenation (model.fusion_module.width); two-way FPN at 192 (neck).
     levels:
-      - {grid_stride: [1, 2], block: {name: brb_bb}}
-      - {grid_stride: [2, 4], block: {name: brb_bb}}
-      - {grid_stride: [4, 8], block: {name: brb_bb}}
+      - {grid_stride: [1, 1], block: {name: brb_bb}}
+      - {grid_stride: [1, 4], block: {name: brb_bb}}
+      - {grid_stride: [2, 8], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
-    params: {channels: 128, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
+    params: {channels: 96, dpc_levels: 1}   # late_fusion defaults to true (kept out: rows swap the head)
   late_fusion:
     block: {name: brb_bb}
 train:

@@ -12,7 +12,6 @@ model:
   head: null
   late_fusion:
     block: {name: brb_bb}
-    channels: 128
-    grid_stride: [1, 2]
+    grid_stride: [1, 1]
 train:
   out_dir: runs/paper/semantic_kitti_late_fusion

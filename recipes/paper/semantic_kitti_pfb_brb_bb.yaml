@@ -6,7 +6,7 @@ description: SemanticKITTI, PFB (BRB+BB) with the lidar semantic head
 model:
   head:
     name: lidar_semantic
-    params: {channels: 128, dpc_levels: 1}
+    params: {channels: 96, dpc_levels: 1}
   late_fusion: null
 train:
   out_dir: runs/paper/semantic_kitti_pfb_brb_bb

@@ -5,8 +5,8 @@ description: SemanticKITTI, PFB with 2x IRB fusion, lidar semantic head
 model:
   fusion:
     levels:
-      - {grid_stride: [1, 2], block: {name: irb, params: {repeats: 2}}}
-      - {grid_stride: [2, 4], block: {name: irb, params: {repeats: 2}}}
-      - {grid_stride: [4, 8], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [1, 1], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [1, 4], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [2, 8], block: {name: irb, params: {repeats: 2}}}
 train:
   out_dir: runs/paper/semantic_kitti_pfb_irb2

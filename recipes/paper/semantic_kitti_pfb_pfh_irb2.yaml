@@ -5,9 +5,9 @@ description: SemanticKITTI, PFB + PFH with 2x IRB fusion
 model:
   fusion:
     levels:
-      - {grid_stride: [1, 2], block: {name: irb, params: {repeats: 2}}}
-      - {grid_stride: [2, 4], block: {name: irb, params: {repeats: 2}}}
-      - {grid_stride: [4, 8], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [1, 1], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [1, 4], block: {name: irb, params: {repeats: 2}}}
+      - {grid_stride: [2, 8], block: {name: irb, params: {repeats: 2}}}
   late_fusion:
     block: {name: irb, params: {repeats: 2}}
 train:
