@@ -15,6 +15,7 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from .errors import PyfuError
+from .metrics import predicted_classes
 from .recipe.schema import Recipe
 from .specs import Crop
 from .train.checkpoint import check_finite, load_checkpoint, load_model_state
@@ -103,11 +104,11 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
                 out = model(tensors["range_image"], tensors["camera_image"], tensors["mapping"])
             else:
                 out = model(tensors["range_image"])
-        lidar_rv = out.lidar_logits.float().argmax(1).cpu()
+        lidar_rv = predicted_classes(out.lidar_logits.float()).cpu()
         fused_rv = None
         if out.logits is not None:
             fused_rv = lidar_rv.clone()
-            fused_rv[:, crop.top:crop.top + crop.height, crop.left:crop.left + crop.width] = out.logits.float().argmax(1).cpu()
+            fused_rv[:, crop.top:crop.top + crop.height, crop.left:crop.left + crop.width] = predicted_classes(out.logits.float()).cpu()
         hw = tuple(lidar_rv.shape[-2:])
         for b in range(lidar_rv.shape[0]):
             n = int(batch["num_points"][b])

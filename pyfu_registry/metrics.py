@@ -17,6 +17,14 @@ import numpy as np
 EPS = 1e-15
 
 
+def predicted_classes(logits: Any) -> Any:
+    """Class ids from ``B x K x ...`` logits with the ignore class (id 0) never predicted: the
+    argmax over ids 1..K-1. The models keep an ignore logit (trained only downwards by the loss,
+    which skips ignore pixels); masking it here makes every prediction one of the real classes,
+    as the authors' 19-logit classifier does."""
+    return logits[:, 1:].argmax(1) + 1
+
+
 def _as_numpy(values: Any) -> np.ndarray:
     """Accept numpy arrays, torch tensors (any device) and sequences; flatten to int64."""
     if hasattr(values, "detach"):

@@ -89,9 +89,10 @@ def test_graph_json_counts_parameters_without_weights(capsys):
     assert nodes["lidar_backbone"]["parameters"] == sum(p.numel() for p in model.lidar_backbone.parameters())
     crop = load_recipe(DEMO).data.overlap
     assert nodes["pfb.level1"]["outputs"]["fused"] == {
-        "channels": 32, "stride": [4, 8], "size": [-(-crop.height // 4), -(-crop.width // 8)]}
+        "channels": 72, "stride": [2, 8], "size": [-(-crop.height // 2), -(-crop.width // 8)]}
     assert nodes["classifier"]["outputs"]["logits"]["size"] == [crop.height, crop.width]
-    assert {"from": "camera_backbone.final", "to": "late_fusion.camera"} in graph["edges"]
+    assert {"from": "camera_backbone.final", "to": "late_fusion.decoders"} in graph["edges"]
+    assert {"from": "head.features", "to": "late_fusion.pyramid"} in graph["edges"]
 
 
 def test_recipe_schema_narrows_plugin_references(capsys):

@@ -29,12 +29,15 @@ def test_demo_recipes_validate_to_their_variant(name, variant):
 
 def test_plan_propagates_specs():
     plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml"))
-    assert [m.grid_stride for m in plan.levels] == [(2, 4), (4, 8), (8, 16)]
+    assert [m.grid_stride for m in plan.levels] == [(1, 1), (2, 8), (4, 16)]
     level0 = plan.levels[0]
     assert level0.primary == plan.lidar_spec.pyramid[0]
-    assert level0.block_input.features == FeatureSpec(level0.primary.channels + 32, (2, 4))
-    assert plan.head_spec.features.stride == (2, 4) and plan.head_spec.late_fusion
-    assert plan.classifier_input == FeatureSpec(32, (2, 4))
+    # the camera tap aligned to the lidar tap's width; the block emits 0.75x the concatenation
+    assert level0.block_input.features == FeatureSpec(2 * level0.primary.channels, (1, 1))
+    assert [m.channels for m in plan.levels] == [48, 72, 96] and plan.neck_channels == 48
+    assert plan.head_spec.features == FeatureSpec(96, (1, 1)) and plan.head_spec.late_fusion
+    assert [(m.block_input.features.channels, m.channels) for m in plan.late] == [(192, 144), (240, 180)]
+    assert plan.classifier_input == FeatureSpec(180, (1, 1))
 
 
 def test_validation_allocates_no_weights(monkeypatch):
@@ -71,8 +74,8 @@ def test_grid_coarser_than_lidar_tap_is_rejected():
 
 
 def test_grids_must_go_fine_to_coarse_by_integer_factors():
-    found = problems(RECIPES / "demo_cpu.yaml", ["model.fusion.levels[1].grid_stride=[2,6]"])
-    assert "multiple" in found["model.fusion.levels[1].grid_stride"].message
+    found = problems(RECIPES / "demo_cpu.yaml", ["model.fusion.levels[2].grid_stride=[3,12]"])
+    assert "multiple" in found["model.fusion.levels[2].grid_stride"].message
 
 
 def test_too_many_levels_for_the_backbone_taps(write_recipe):

@@ -78,11 +78,12 @@ def test_problem_paths_are_tuples_formatted_once() -> None:
 
 def test_the_fusion_network_uses_the_plans_grids() -> None:
     plan = validate_recipe(load_recipe(DEMO))
-    assert plan.grids == ((2, 4), (4, 8), (8, 16))  # levels fine to coarse; late fusion on the finest
+    assert plan.grids == ((1, 1), (2, 8), (4, 16))  # levels fine to coarse; late fusion on the finest
     model = assemble(plan, load_checkpoints=False)
     network = model.fusion_network
     assert network.grids == plan.grids
     modules = [*network.pfb.fusion_modules, *network.late_fusion]
     planned = [*plan.levels, *plan.late]
     assert [plan.grids[m.grid_index] for m in modules] == [m.grid_stride for m in planned]
-    assert [m.primary_on_grid for m in modules] == [m.primary_on_grid for m in planned] == [False] * 3 + [True] * 2
+    # the authors' late fusion: lidar final (cropped, resampled) + camera final, then the head's features
+    assert [m.primary_stride is None for m in modules] == [m.primary_on_grid for m in planned] == [False] * 4 + [True]

@@ -71,3 +71,14 @@ def test_rejects_out_of_range_and_shape_mismatch():
         cm.update([3], [1])
     with pytest.raises(ValueError):
         cm.update([1, 2], [1])
+
+
+def test_predicted_classes_never_returns_the_ignore_class() -> None:
+    """The ignore logit (id 0) is masked at argmax: even where it is the largest, the best real class wins."""
+    import torch
+
+    from pyfu_registry.metrics import predicted_classes
+
+    logits = torch.tensor([[9.0, 1.0, 3.0], [9.0, 4.0, 2.0]]).T.reshape(1, 3, 2)  # B x K x N
+    assert predicted_classes(logits).tolist() == [[2, 1]]
+    assert logits.argmax(1).tolist() == [[0, 0]]

@@ -33,7 +33,7 @@ def default_input_spec(kind: str) -> InputSpec:
     if kind == "camera_backbone":
         return BackboneInput(channels=3, num_classes=BACKBONE_CLASSES)
     if kind == "fusion_block":
-        return FusionBlockInput(FeatureSpec(24, (2, 4)), out_channels=18, primary_channels=12)
+        return FusionBlockInput(FeatureSpec(24, (2, 4)), out_channels=16, primary_channels=8)
     if kind == "head":
         # The PFB's default output grids (DESIGN §4): one octave apart on both axes.
         return HeadInput((FeatureSpec(16, (2, 4)), FeatureSpec(24, (4, 8)), FeatureSpec(32, (8, 16))))

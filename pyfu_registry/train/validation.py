@@ -7,6 +7,7 @@ from typing import Any
 import torch
 from torch.utils.data import DataLoader
 
+from ..metrics import predicted_classes
 from ..recipe.schema import Recipe
 from .freeze import set_train_mode
 from .precision import Precision
@@ -49,6 +50,6 @@ def validate_stage(stage: Stage, loader: DataLoader, num_classes: int, precision
             logits = stage.part(*stage.frozen_inputs(batch))
         target = stage.target(batch)
         keep = target != 0
-        matrix.update(logits.argmax(1)[keep], target[keep])
+        matrix.update(predicted_classes(logits)[keep], target[keep])
     set_train_mode(stage.model, stage.trainable, was_training)
     return matrix
