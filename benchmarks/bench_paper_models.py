@@ -13,8 +13,9 @@ late fusion + classifier (+ upsampling to the crop); PFB includes pooling the pr
         [--channels-last] [--threads N] [--stat median|min] [--baseline-set KEY=VALUE ...]
 
 ``--baseline-set`` builds a second model from the same recipe with those overrides and times
-both round robin in the same run, then prints the ratios (recipe / baseline). The stage
-numbering used before issue 11, for example:
+both round robin in the same run, then prints the ratios (recipe / baseline); ``@FILE`` reads
+one override per line. The graph used before the authors' code was followed (issue 18):
+``--baseline-set @benchmarks/previous_form.sets``. The stage numbering used before issue 11:
 
     --baseline-set "model.lidar_backbone.params.taps=[3,4,6]" "model.camera_backbone.params.taps=[3,4,6]"
         "model.fusion.levels[0].grid_stride=[2,4]" "model.fusion.levels[1].grid_stride=[4,8]"
@@ -43,6 +44,18 @@ from pyfu_registry import build_model, load_recipe
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_RECIPE = ROOT / "recipes" / "paper" / "semantic_kitti_pfb_pfh_brb_bb.yaml"
+
+
+def expand_sets(values: list[str]) -> list[str]:
+    """``@FILE`` entries replaced by the file's ``KEY=VALUE`` lines (comments and blank lines skipped)."""
+    out: list[str] = []
+    for value in values:
+        if value.startswith("@"):
+            lines = Path(value[1:]).read_text().splitlines()
+            out += [line for line in lines if line.strip() and not line.lstrip().startswith("#")]
+        else:
+            out.append(value)
+    return out
 
 
 def params(module: nn.Module | None) -> int:
@@ -165,6 +178,7 @@ def main() -> None:
     recipe = load_recipe(args.recipe)
     recipes = {"recipe": recipe}
     if args.baseline_set:
+        args.baseline_set = expand_sets(args.baseline_set)
         recipes["baseline"] = load_recipe(args.recipe, args.baseline_set)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"recipe {recipe.name}: range {recipe.data.range_image.height}x{recipe.data.range_image.width}, "

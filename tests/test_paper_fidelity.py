@@ -114,3 +114,16 @@ def test_fused_point_set_is_crop_and_camera() -> None:
     sets = point_sets(scan, labels)
     assert sets["points"].tolist() == [True, True, False, False, False]
     assert sets["points_camera_fov"].tolist() == [True, True, False, True, False]
+
+
+def test_the_previous_form_stays_a_recipe_away() -> None:
+    """benchmarks/previous_form.sets rebuilds the graph used before the authors' code was followed
+    (grids (1,2)/(2,4)/(4,8), 128 everywhere, 3x3 IRBs, head first): 5,752,596 trained parameters."""
+    from pyfu_registry.graph.summary import graph_summary
+
+    lines = (ROOT / "benchmarks" / "previous_form.sets").read_text().splitlines()
+    sets = [line for line in lines if line.strip() and not line.startswith("#")]
+    summary = graph_summary(validate_recipe(load_recipe(PAPER / "semantic_kitti_pfb_pfh_pspnet.yaml", sets)))
+    nodes = {n["name"]: n["parameters"] for n in summary["nodes"]}
+    assert summary["parameters"] == 73_357_504
+    assert summary["parameters"] - nodes["lidar_backbone"] - nodes["camera_backbone"] == 5_752_596
