@@ -49,7 +49,7 @@ def copy_lidar_head(recipe: Recipe, model: nn.Module) -> int:
             raise HeadInitError(
                 f"recipe {recipe.label}: {OPTION}: the pyramid head's {key!r} (shape {tuple(tensor.shape)}) "
                 f"has no match in the lidar backbone's semantic head ({have}); the head's levels and "
-                "channels must equal the lidar head's (fusion channels = the lidar fpn_channels, "
+                "channels must equal the lidar head's (model.fusion.neck.channels = the lidar fpn_channels, "
                 "head channels / dpc_levels = the lidar head's), or set it to false")
     with torch.no_grad():
         for key, tensor in target.items():
