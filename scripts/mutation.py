@@ -100,6 +100,16 @@ TARGETS: dict[str, Target] = {
                         (EDGES.format("point_in_crop_is_half_open"), EDGES.format("the_range_image_for_knn_is_the_projections"),
                          EDGES.format("points_without_range_claim_no_pixel_and_near_points_count")),
                         ("projected_range", "point_in_crop")),
+    # The assembled graph's wiring (issue 19): the dependency tests first, then the plan's.
+    "graph_modules": Target("pyfu_registry/graph/modules.py",
+                            ("tests/test_graph_wiring.py", "tests/test_messages_and_plan.py")),
+    "graph_validate": Target("pyfu_registry/graph/validate.py",
+                             ("tests/test_graph_validation.py", "tests/test_recipe_holes.py",
+                              "tests/test_messages_and_plan.py", "tests/test_paper_fidelity.py",
+                              "tests/test_graph_wiring.py")),
+    "resample": Target("pyfu_registry/geometry/resample.py",
+                       ("tests/test_specs_and_resample.py", "tests/test_geometry_camera.py",
+                        "tests/test_graph_wiring.py")),
 }
 
 STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")
