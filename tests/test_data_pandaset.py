@@ -16,8 +16,10 @@ from pyfu_registry.errors import DataError
 
 YAW = np.deg2rad(30.0)
 LIDAR_POSITION = np.array([100.0, -20.0, 1.5])
-# Camera axes (x right, y down, z forward) in the lidar frame (x forward, y left, z up).
-R_LIDAR_CAMERA = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+# Camera axes (x right, y down, z forward) in the Pandar64's frame as PandaSet has it (forward -y,
+# left +x, z up): the columns are the camera's right (-x), down (-z) and forward (-y).
+R_LIDAR_CAMERA = np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
+CAMERA_OFFSET = np.array([0.0, -0.3, -0.2])  # 0.3 m ahead of and 0.2 m below the lidar
 INTRINSICS = {"fx": 50.0, "fy": 50.0, "cx": 48.0, "cy": 32.0}
 IMAGE_HW = (64, 96)
 
@@ -39,11 +41,12 @@ def _pose(r: np.ndarray, t: np.ndarray) -> dict:
 
 
 def sensor_points(frame: int) -> tuple[np.ndarray, np.ndarray]:
-    """Pandar64 points in the sensor frame and their PandaSet class ids."""
+    """Pandar64 points in the sensor frame (forward -y) and their PandaSet class ids."""
     rng = np.random.default_rng(frame)
     n = 300
-    pts = np.c_[rng.uniform(4, 30, n), rng.uniform(-8, 8, n), rng.uniform(-1.7, 2.0, n)]
-    pts[:100, :] = np.c_[-rng.uniform(4, 30, 100), rng.uniform(-8, 8, 100), rng.uniform(-1.7, 2.0, 100)]  # behind
+    ahead = rng.uniform(4, 30, n)
+    ahead[:100] *= -1  # behind
+    pts = np.c_[rng.uniform(-8, 8, n), -ahead, rng.uniform(-1.7, 2.0, n)]
     classes = rng.choice([7, 8, 13, 30, 36, 41, 5, 1], size=n)
     return pts, classes
 
@@ -54,7 +57,7 @@ def write_fixture(root, sequence="001", frames=2):
         (seq / sub).mkdir(parents=True, exist_ok=True)
     lidar_r = _yaw_matrix(YAW)
     camera_r = lidar_r @ R_LIDAR_CAMERA
-    camera_t = LIDAR_POSITION + lidar_r @ np.array([0.3, 0.0, -0.2])
+    camera_t = LIDAR_POSITION + lidar_r @ CAMERA_OFFSET
     lidar_poses, camera_poses = [], []
     for f in range(frames):
         t = LIDAR_POSITION + np.array([f * 2.0, 0.0, 0.0])
@@ -97,10 +100,11 @@ def test_pixels_match_the_pinhole_model(tmp_path):
     seq = write_fixture(tmp_path)
     frame = pandaset.load_frame(seq, 0)
     pts, _ = sensor_points(0)
-    # The camera sits 0.3 m ahead and 0.2 m below the lidar, looking along the lidar's x axis.
-    rel = pts[100:] - np.array([0.3, 0.0, -0.2])
-    u = INTRINSICS["cx"] + INTRINSICS["fx"] * (-rel[:, 1]) / rel[:, 0]
-    v = INTRINSICS["cy"] + INTRINSICS["fy"] * (-rel[:, 2]) / rel[:, 0]
+    # The camera sits 0.3 m ahead and 0.2 m below the lidar, looking along the lidar's -y axis
+    # (its right is the lidar's -x).
+    rel = pts[100:] - CAMERA_OFFSET
+    u = INTRINSICS["cx"] + INTRINSICS["fx"] * (-rel[:, 0]) / (-rel[:, 1])
+    v = INTRINSICS["cy"] + INTRINSICS["fy"] * (-rel[:, 2]) / (-rel[:, 1])
     seen = frame.in_view[100:]
     np.testing.assert_allclose(frame.pixels_uv[100:][seen], np.c_[u, v][seen], atol=1e-4)  # float32 points
 
@@ -143,3 +147,79 @@ def test_missing_and_bad_files_named(tmp_path):
         pandaset.load_frame(seq, 0)
     with pytest.raises(DataError, match="lidar"):
         pandaset.list_frames(tmp_path / "002")
+
+
+def _edit_json(path, change) -> None:
+    value = json.loads(path.read_text())
+    change(value)
+    path.write_text(json.dumps(value))
+
+
+def _zero_heading(poses) -> None:
+    poses[1]["heading"] = {"w": 0.0, "x": 0.0, "y": 0.0, "z": 0.0}
+
+
+def _drop_position(poses) -> None:
+    del poses[0]["position"]
+
+
+def _drop_heading_key(poses) -> None:
+    del poses[0]["heading"]["w"]
+
+
+def _string_position(poses) -> None:
+    poses[0]["position"]["x"] = "12"
+
+
+BAD_POSES = [  # (file, frame, change, words the message must hold)
+    ("lidar", 1, _zero_heading, ["frame 1.heading", "(0, 0, 0, 0)", "not a rotation"]),
+    ("camera/front_camera", 1, _zero_heading, ["frame 1.heading", "not a rotation"]),
+    ("lidar", 0, _drop_position, ["frame 0", "missing key 'position'"]),
+    ("camera/front_camera", 0, _drop_heading_key, ["frame 0.heading", "missing key(s) w"]),
+    ("lidar", 0, _string_position, ["frame 0.position.x", "'12' is not a finite number"]),
+]
+
+
+@pytest.mark.parametrize("folder, frame, change, words", BAD_POSES)
+def test_malformed_poses_refused_naming_file_and_value(tmp_path, folder, frame, change, words):
+    seq = write_fixture(tmp_path)
+    path = seq / folder / "poses.json"
+    _edit_json(path, change)
+    with pytest.raises(DataError) as error:
+        pandaset.load_frame(seq, frame)
+    message = str(error.value)
+    assert message.startswith(f"{path}: frame {frame}")
+    for word in words:
+        assert word in message
+
+
+BAD_INTRINSICS = [
+    ({"fx": 50.0, "fy": 50.0, "cx": 48.0}, "missing key(s) cy"),
+    ({"fx": float("nan"), "fy": 50.0, "cx": 48.0, "cy": 32.0}, ".fx: nan is not a finite number"),
+    ({"fx": 50.0, "fy": 0.0, "cx": 48.0, "cy": 32.0}, ".fy: focal length 0 is not positive"),
+    ({"fx": -50.0, "fy": 50.0, "cx": 48.0, "cy": 32.0}, ".fx: focal length -50 is not positive"),
+    ([50.0, 50.0, 48.0, 32.0], "expected an object with fx, fy, cx, cy, found list"),
+]
+
+
+@pytest.mark.parametrize("intrinsics, words", BAD_INTRINSICS)
+def test_malformed_intrinsics_refused_naming_file_and_value(tmp_path, intrinsics, words):
+    seq = write_fixture(tmp_path)
+    path = seq / "camera" / "front_camera" / "intrinsics.json"
+    path.write_text(json.dumps(intrinsics))
+    with pytest.raises(DataError) as error:
+        pandaset.load_frame(seq, 0)
+    assert str(error.value).startswith(str(path)) and words in str(error.value)
+    pandaset.load_frame(seq, 0, camera=None)  # the lidar alone does not need them
+
+
+def test_cli_refuses_a_zero_quaternion_with_exit_2(tmp_path, capsys):
+    from pyfu_registry.cli.main import main
+
+    seq = write_fixture(tmp_path)
+    path = seq / "lidar" / "poses.json"
+    _edit_json(path, _zero_heading)
+    assert main(["data", "overlap", "--dataset", str(tmp_path), "--sequences", "001", "--height", "16",
+                 "--width", "180"]) == 2
+    err = capsys.readouterr().err
+    assert f"{path}: frame 1.heading" in err and "Traceback" not in err

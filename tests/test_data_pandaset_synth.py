@@ -20,7 +20,8 @@ from pyfu_registry.data.synthetic import ScannerConfig
 from pyfu_registry.data.synthetic.camera import render
 from pyfu_registry.data.synthetic.lidar import scan
 from pyfu_registry.data.synthetic.pandaset_layout import (
-    PandaSetSynthConfig, _lidar_to_camera, _RAW_TO_PANDASET, front_camera_intrinsics, matrix_to_pose)
+    SENSOR_FROM_SCANNER, PandaSetSynthConfig, _RAW_TO_PANDASET, _scanner_to_camera, front_camera_intrinsics,
+    matrix_to_pose)
 from pyfu_registry.data.synthetic.writer import SynthConfig, _sequence_key, sequence_scene
 from pyfu_registry.geometry.pandaset_geometry import pose_to_matrix
 from pyfu_registry.recipe import load_recipe
@@ -75,17 +76,21 @@ def test_layout_files(pandaset_root) -> None:
 
 
 def test_reader_gets_the_sensor_frame_points_back(pandaset_root) -> None:
-    """World frame on disk, sensor frame after the reader: the points the scanner produced."""
+    """World frame on disk, the Pandar64's frame after the reader (forward -y, left +x): the
+    points the scanner produced (x forward, y left), turned into PandaSet's axes."""
     frame = 2
     config = SynthConfig(scans=3, seed=5)
     scene = sequence_scene(config, "001")
     scanner = ScannerConfig(beams=BEAMS, columns=COLUMNS, elevation_up_deg=15.0, elevation_down_deg=-25.0,
-                            mount_height_m=1.9, max_range_m=200.0)
+                            mount_height_m=1.9, max_range_m=200.0, beam_table="pandar64")
     rng = np.random.default_rng([5, _sequence_key("001"), frame])
     points, raw = scan(scene, (frame * 1.0, -2.0), scanner, rng)
     loaded = pandaset.load_frame(pandaset_root / "001", frame)
     assert loaded.points.shape == points.shape
-    np.testing.assert_allclose(loaded.points[:, :3], points[:, :3], atol=1e-3)
+    np.testing.assert_allclose(loaded.points[:, 0], points[:, 1], atol=1e-3)    # left
+    np.testing.assert_allclose(loaded.points[:, 1], -points[:, 0], atol=1e-3)   # backward
+    np.testing.assert_allclose(loaded.points[:, 2], points[:, 2], atol=1e-3)
+    np.testing.assert_allclose(loaded.points[:, :3], points[:, :3].astype(np.float64) @ SENSOR_FROM_SCANNER.T, atol=1e-3)
     np.testing.assert_allclose(loaded.points[:, 3], np.round(points[:, 3] * 255) / 255, atol=1e-6)
     expected = np.array([_RAW_TO_PANDASET[int(v)] for v in raw])
     np.testing.assert_array_equal(loaded.raw_labels, expected)
@@ -101,7 +106,7 @@ def test_camera_pixels_show_the_points_surface(pandaset_root) -> None:
     scene = sequence_scene(SynthConfig(scans=3, seed=5), "001")
     k = front_camera_intrinsics(IMAGE)
     calib = {"P2": np.array([[k["fx"], 0, k["cx"], 0], [0, k["fy"], k["cy"], 0], [0, 0, 1, 0]], dtype=float),
-             "Tr": _lidar_to_camera()}
+             "Tr": _scanner_to_camera()}
     _, pixel_raw = render(scene, np.array([frame * 1.0, -2.0, 1.9]), calib, IMAGE)
     pixel_class = np.vectorize(lambda v: _RAW_TO_PANDASET.get(int(v), 0))(pixel_raw)
     uv = np.floor(loaded.pixels_uv[loaded.in_view]).astype(int)
@@ -115,14 +120,15 @@ def test_pose_round_trip() -> None:
     for yaw in (0.0, 1.0, np.pi - 1e-3, -2.5):
         matrix = np.eye(4)
         matrix[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
-        matrix = matrix @ np.linalg.inv(_lidar_to_camera())
+        matrix = matrix @ np.linalg.inv(_scanner_to_camera())
         matrix[:3, 3] = rng.normal(size=3)
         np.testing.assert_allclose(pose_to_matrix(matrix_to_pose(matrix)), matrix, atol=1e-9)
 
 
 def test_overlap_finds_the_front_camera_window(toy_overlap) -> None:
     crop = toy_overlap["overlap"]
-    assert toy_overlap["range_image"] == {"height": BEAMS, "width": COLUMNS, "fov_up_deg": 15.0, "fov_down_deg": -25.0}
+    assert toy_overlap["range_image"] == {"height": BEAMS, "width": COLUMNS, "fov_up_deg": 15.0, "fov_down_deg": -25.0,
+                                          "beam_table": "pandar64"}
     assert toy_overlap["centred"]
     # The front camera (~52 deg wide) around yaw 0 (column W / 2).
     assert abs(crop["width"] - COLUMNS * 52 / 360) <= 4
@@ -140,7 +146,8 @@ def test_synth_refuses_stale_frames(pandaset_root, tmp_path) -> None:
 def _toy_overrides(root: Path, overlap: dict, out_dir: Path) -> list[str]:
     o = overlap["overlap"]
     return [f"data.root={root}", f"train.out_dir={out_dir}", "data.num_workers=0",
-            f"data.range_image={{height: {BEAMS}, width: {COLUMNS}, fov_up_deg: 15.0, fov_down_deg: -25.0}}",
+            f"data.range_image={{height: {BEAMS}, width: {COLUMNS}, fov_up_deg: 15.0, fov_down_deg: -25.0, "
+            "beam_table: pandar64}",
             f"data.camera_image={{height: {IMAGE[0]}, width: {IMAGE[1]}}}",
             f"data.overlap={{top: {o['top']}, left: {o['left']}, height: {o['height']}, width: {o['width']}}}",
             'data.train_sequences=["001"]', 'data.valid_sequences=["002"]', "train.progress=false"]

@@ -18,7 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.beam_tables import BEAM_TABLES
 from ..errors import DataError
+
+#: Sensor axes that can be yaw 0 (geometry.spherical.FORWARD_AXES; not imported: it pulls in torch).
+FORWARD_AXES = ("+x", "-x", "+y", "-y")
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -36,6 +40,13 @@ def _range_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--width", type=int, help="range-image columns (default: the synthetic set's, else 2048)")
     parser.add_argument("--fov-up", type=float, help="degrees (default: the synthetic set's top beam, else 3)")
     parser.add_argument("--fov-down", type=float, help="degrees (default: the synthetic set's bottom beam, else -25)")
+    parser.add_argument("--rows", choices=("uniform", "beams"),
+                        help="row mapping: the uniform RangeNet++ pitch, or each point to its nearest laser of "
+                        "the beam table (default: beams for PandaSet, uniform otherwise)")
+    parser.add_argument("--beam-table", choices=BEAM_TABLES,
+                        help="beam table for --rows beams (default: the synthetic set's, else pandar64)")
+    parser.add_argument("--forward-axis", choices=FORWARD_AXES,
+                        help="sensor axis at yaw 0 (default: the data set's: -y for PandaSet, +x otherwise)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     synth.add_argument("--scans", type=int, default=None, help="scans per sequence (default: 100; pandaset 80)")
     synth.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     synth.add_argument("--beams", type=int, default=64,
-                       help="lidar beams, +2° ... -24.8° (pandaset: +15° ... -25°) (default: 64)")
+                       help="lidar beams, +2° ... -24.8° (pandaset: the Pandar64 table's 64 lasers, or every 2nd, 4th ... for 32, 16 ...) (default: 64)")
     synth.add_argument("--columns", type=int, default=None,
                        help="firings per revolution (default: 2048; pandaset 1800)")
     synth.add_argument("--image-size", type=_image_size, default=None, metavar="HxW",
@@ -98,18 +109,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _range_view(args: argparse.Namespace, root: Path, pandaset: bool = False) -> dict:
     """Range-view geometry: the arguments, else the synthetic set's scanner, else HDL-64E's (Pandar64's
-    for a PandaSet root)."""
+    for a PandaSet root, rows per laser, forward -y)."""
+    from ..data.beam_tables import load_beam_table
+    from ..data.config import DATASET_FORWARD_AXIS
     from ..data.synthetic.writer import read_stats
 
     stats = read_stats(root)
     scanner = (stats or {}).get("generator", {}).get("scanner", {})
     default = (64, 1800, 15.0, -25.0) if pandaset else (64, 2048, 3.0, -25.0)
-    return {
+    view = {
         "height": args.height or scanner.get("beams", default[0]),
         "width": args.width or scanner.get("columns", default[1]),
         "fov_up": args.fov_up if args.fov_up is not None else scanner.get("elevation_up_deg", default[2]),
         "fov_down": args.fov_down if args.fov_down is not None else scanner.get("elevation_down_deg", default[3]),
+        "forward": args.forward_axis or DATASET_FORWARD_AXIS["pandaset" if pandaset else "semantic_kitti"],
+        "beam_table": None,
     }
+    rows = args.rows or ("beams" if pandaset else "uniform")
+    if rows == "beams":
+        view["beam_table"] = args.beam_table or scanner.get("beam_table") or "pandar64"
+        try:
+            load_beam_table(view["beam_table"]).thinned(view["height"])
+        except ValueError as error:
+            raise DataError(f"--rows beams: {error}") from None
+    return view
+
+
+def _project(points: np.ndarray, view: dict):
+    """Spherical projection of ``points`` (N x 4) in the range view ``view`` (:func:`_range_view`)."""
+    from ..data.beam_tables import load_beam_table
+    from ..geometry.spherical import spherical_projection
+
+    elevations = (None if view.get("beam_table") is None
+                  else load_beam_table(view["beam_table"]).row_elevations_deg(view["height"]))
+    return spherical_projection(points[:, :3], points[:, 3], height=view["height"], width=view["width"],
+                                fov_up=view["fov_up"], fov_down=view["fov_down"],
+                                forward=view.get("forward", "+x"), row_elevations_deg=elevations)
 
 
 def _pandaset_synth_config(args: argparse.Namespace):
@@ -117,6 +152,9 @@ def _pandaset_synth_config(args: argparse.Namespace):
 
     from ..data.synthetic.pandaset_layout import PandaSetSynthConfig, pandar64, parse_pandaset_sequences
 
+    if 64 % args.beams:
+        raise DataError(f"--beams {args.beams}: the Pandar64 fires 64 lasers; give 64 or a whole fraction "
+                        "(32, 16, 8, 4, 2: every 2nd, 4th ... laser)")
     scanner = replace(pandar64(), beams=args.beams, columns=args.columns or 1800)
     return PandaSetSynthConfig(sequences=parse_pandaset_sequences(args.sequences or "001,002"),
                                scans=args.scans or 80, seed=args.seed, scanner=scanner,
@@ -160,10 +198,10 @@ def _is_pandaset(root: Path, sequences: list[str]) -> bool:
     return bool(sequences) and all((root / seq / "lidar").is_dir() for seq in sequences)
 
 
-def _pandaset_projections(root: Path, sequences: list[str], view: dict, max_scans: int):
-    """PandaSet: Pandar64 points in the sensor frame and whether the front camera sees them."""
+def _pandaset_projections(root: Path, sequences: list[str], view: dict, max_scans: int, axes: list | None = None):
+    """PandaSet: Pandar64 points in the sensor frame and whether the front camera sees them; the
+    camera's optical axis in the lidar frame of each frame used is appended to ``axes``."""
     from ..data import pandaset
-    from ..geometry.spherical import spherical_projection
 
     for seq in sequences:
         frames = pandaset.list_frames(root / seq)
@@ -172,20 +210,19 @@ def _pandaset_projections(root: Path, sequences: list[str], view: dict, max_scan
         picks = np.unique(np.linspace(0, len(frames) - 1, min(max_scans, len(frames))).round().astype(int))
         for i in picks:
             frame = pandaset.load_frame(root / seq, frames[i], labels=False)
-            proj = spherical_projection(frame.points[:, :3], frame.points[:, 3], height=view["height"],
-                                        width=view["width"], fov_up=view["fov_up"], fov_down=view["fov_down"])
-            yield proj, frame.in_view
+            if axes is not None:
+                axes.append(frame.camera_axis)
+            yield _project(frame.points, view), frame.in_view
 
 
-def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: int):
+def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: int, axes: list | None = None):
     from ..geometry.calibration import load_kitti_calib
     from ..geometry.camera import project_to_image
-    from ..geometry.spherical import spherical_projection
     from ..data.semantic_kitti import list_frames, read_scan
     from .eval_labels_cmd import image_size
 
     if _is_pandaset(root, sequences):
-        yield from _pandaset_projections(root, sequences, view, max_scans)
+        yield from _pandaset_projections(root, sequences, view, max_scans, axes)
         return
     for seq in sequences:
         frames = list_frames(root, seq)
@@ -196,10 +233,23 @@ def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: i
         for i in picks:
             frame = frames[i]
             points = read_scan(frame.scan)
-            proj = spherical_projection(points[:, :3], points[:, 3], height=view["height"], width=view["width"],
-                                        fov_up=view["fov_up"], fov_down=view["fov_down"])
             _, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image_size(frame.image))
-            yield proj, in_view
+            yield _project(points, view), in_view
+
+
+def _camera_yaw(axes: list, forward: str) -> dict | None:
+    """The camera's mean optical axis in the lidar frame (from the data's poses), its yaw in the
+    range view of ``forward`` and the sensor axis nearest to it; None without PandaSet poses."""
+    from ..geometry.spherical import forward_left
+
+    if not axes:
+        return None
+    axis = np.mean(np.asarray(axes, dtype=np.float64), axis=0)
+    axis /= np.linalg.norm(axis)
+    ahead, left = forward_left(axis[None, :], forward)
+    nearest = {"+x": axis[0], "-x": -axis[0], "+y": axis[1], "-y": -axis[1]}
+    return {"axis": [round(float(v), 4) for v in axis], "yaw_deg": round(float(np.degrees(-np.arctan2(left[0], ahead[0]))), 2),
+            "nearest_axis": max(nearest, key=nearest.get)}
 
 
 def run_overlap(args: argparse.Namespace) -> int:
@@ -208,25 +258,44 @@ def run_overlap(args: argparse.Namespace) -> int:
 
     sequences = [s for item in args.sequences for s in item.split(",") if s]
     view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
-    crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans), args.margin)
+    axes: list = []
+    crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans, axes), args.margin)
+    camera = _camera_yaw(axes, view["forward"])
+    if camera is not None and abs(camera["yaw_deg"]) > 45.0:
+        raise DataError(f"{args.dataset}: the camera's optical axis in the lidar frame (from the poses) is "
+                        f"{camera['axis']}, {camera['yaw_deg']:+g}° from yaw 0 of the range view (forward axis "
+                        f"{view['forward']}): the data's lidar frame is not the one assumed; rerun with "
+                        f"--forward-axis {camera['nearest_axis']} and set data.range_image.forward_axis to it")
     if args.centred:
         half = max(view["width"] / 2 - crop.left, crop.left + crop.width - view["width"] / 2)
         left = max(int(np.floor(view["width"] / 2 - half)), 0)
         crop = Crop(crop.top, left, crop.height, min(view["width"] - 2 * left, view["width"]))
     centred = 2 * crop.left + crop.width == view["width"]
+    range_image = {"height": view["height"], "width": view["width"],
+                   "fov_up_deg": view["fov_up"], "fov_down_deg": view["fov_down"]}
+    if view["beam_table"] is not None:
+        range_image["beam_table"] = view["beam_table"]
+    if args.forward_axis is not None:
+        range_image["forward_axis"] = args.forward_axis
     result = {"overlap": {"top": crop.top, "left": crop.left, "height": crop.height, "width": crop.width},
-              "range_image": {"height": view["height"], "width": view["width"],
-                              "fov_up_deg": view["fov_up"], "fov_down_deg": view["fov_down"]},
-              "centred": centred}
+              "range_image": range_image, "centred": centred, "forward_axis": view["forward"]}
+    if camera is not None:
+        result["camera"] = camera
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     o, r = result["overlap"], result["range_image"]
+    rows = f"rows per laser of {r['beam_table']}" if "beam_table" in r else "uniform rows"
     print(f"# overlap of {', '.join(sequences)} in a {r['height']}x{r['width']} range view "
-          f"(fov {r['fov_up_deg']:+g}° ... {r['fov_down_deg']:+g}°); horizontally centred: {'yes' if centred else 'no'}")
+          f"(fov {r['fov_up_deg']:+g}° ... {r['fov_down_deg']:+g}°, {rows}, yaw 0 on {view['forward']}); "
+          f"horizontally centred: {'yes' if centred else 'no'}")
+    if camera is not None:
+        print(f"# camera optical axis in the lidar frame (from the poses): {camera['axis']}, "
+              f"yaw {camera['yaw_deg']:+g}° in the range view")
+    extra = "".join(f", {k}: {r[k]}" for k in ("beam_table", "forward_axis") if k in r)
     print("data:")
     print(f"  range_image: {{height: {r['height']}, width: {r['width']}, fov_up_deg: {r['fov_up_deg']}, "
-          f"fov_down_deg: {r['fov_down_deg']}}}")
+          f"fov_down_deg: {r['fov_down_deg']}{extra}}}")
     print(f"  overlap: {{top: {o['top']}, left: {o['left']}, height: {o['height']}, width: {o['width']}}}")
     return 0
 
@@ -251,7 +320,6 @@ def run_render(args: argparse.Namespace) -> int:
     from ..data.semantic_kitti import frame_paths, read_label, read_scan
     from ..geometry.calibration import load_kitti_calib
     from ..geometry.camera import project_to_image
-    from ..geometry.spherical import spherical_projection
 
     labels_cfg = load_label_config(args.config)
     paths = frame_paths(args.dataset, args.sequence, args.frame)
@@ -259,8 +327,7 @@ def run_render(args: argparse.Namespace) -> int:
     train = (labels_cfg.map_labels(read_label(paths.label, len(points))[0]) if paths.label.exists()
              else np.zeros(len(points), dtype=np.int64))
     view = _range_view(args, args.dataset)
-    proj = spherical_projection(points[:, :3], points[:, 3], height=view["height"], width=view["width"],
-                                fov_up=view["fov_up"], fov_down=view["fov_down"])
+    proj = _project(points, view)
     width = max(view["width"], 640)
     panels = []
     if paths.image.is_file():

@@ -17,7 +17,12 @@ class RangeImageConfig(Section):
     Defaults are the HDL-64E of SemanticKITTI; Pandar64 (PandaSet): ``height 64, width 1800,
     fov_up_deg 15, fov_down_deg -25``. ``means`` / ``stds`` (range, x, y, z, remission) override
     the data set's normalisation: otherwise ``ROOT/stats.json`` when present (written by
-    ``pyfu data synth``), else the RangeNet++ SemanticKITTI constants.
+    ``pyfu data synth``), else the RangeNet++ SemanticKITTI constants. ``beam_table`` (a shipped
+    table, ``pandar64``) maps each point to the row of its nearest laser elevation instead of the
+    uniform RangeNet++ pitch (rows then follow the table; the fov only bounds the uniform pitch);
+    ``height`` must be the table's lasers or a whole fraction of them. ``forward_axis``: the sensor
+    axis at yaw 0 (the centre column), default the data set's own (PandaSet ``-y``, the others
+    ``+x``; docs/training.md, "Range-view convention").
     """
 
     height: int = Field(64, ge=1)
@@ -26,11 +31,23 @@ class RangeImageConfig(Section):
     fov_down_deg: float = -25.0
     means: tuple[float, float, float, float, float] | None = None
     stds: tuple[float, float, float, float, float] | None = None
+    beam_table: Literal["pandar64"] | None = None
+    forward_axis: Literal["+x", "-x", "+y", "-y"] | None = None
+
+    def row_elevations_deg(self) -> tuple[float, ...] | None:
+        """Per-row beam elevations (top first) for ``beam_table``, None for the uniform pitch."""
+        if self.beam_table is None:
+            return None
+        from .beam_tables import load_beam_table
+
+        return load_beam_table(self.beam_table).row_elevations_deg(self.height)
 
     @model_validator(mode="after")
     def _check(self) -> "RangeImageConfig":
         if self.fov_up_deg <= self.fov_down_deg:
             raise ValueError("fov_up_deg must be above fov_down_deg")
+        if self.beam_table is not None:
+            self.row_elevations_deg()  # a height the table cannot fill raises here
         if (self.means is None) != (self.stds is None):
             raise ValueError("give both means and stds, or neither")
         if self.means is not None and not all(math.isfinite(v) for v in (*self.means, *self.stds)):
@@ -84,6 +101,17 @@ class DataConfig(Section):
     skip_bad_samples: bool = False
     label_config: str | None = None
     camera_name: str = "front_camera"
+
+
+#: Sensor axis at yaw 0 of each data set's range view (PandaSet: pandaset_geometry.PANDASET_FORWARD_AXIS).
+DATASET_FORWARD_AXIS: dict[str, str] = {"synthetic": "+x", "semantic_kitti": "+x", "pandaset": "-y"}
+
+
+def range_view_geometry(config: DataConfig) -> dict:
+    """``forward`` and ``row_elevations_deg`` of :func:`~..geometry.spherical.spherical_projection` for a data section."""
+    ri = config.range_image
+    return {"forward": ri.forward_axis or DATASET_FORWARD_AXIS[config.dataset],
+            "row_elevations_deg": ri.row_elevations_deg()}
 
 
 #: Training classes (ignore class 0 included) of each data set, for the class-count check.

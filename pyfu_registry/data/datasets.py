@@ -39,7 +39,7 @@ from ..geometry.spherical import (
 from ..specs import Crop
 from . import kitti_semantic, pandaset
 from ._io import file_problem, read_image, read_rgb, require_file
-from .config import DataConfig
+from .config import DataConfig, range_view_geometry
 from .label_config import DATASET_LABEL_CONFIG, LabelConfig, load_label_config
 from .semantic_kitti import (
     POINT_BYTES, FramePaths, list_frames, non_finite_points, read_label, read_scan, sequence_dir,
@@ -361,6 +361,7 @@ class FusionDataset(Dataset):
             self.source.frames = _without_empty_scans(self.source.frames, self.source.is_empty, config.dataset)
         self.means, self.stds = normalisation(config)
         self.crop: Crop = config.overlap.crop()
+        self.geometry = range_view_geometry(config)
         ri = config.range_image
         if not self.crop.fits((ri.height, ri.width)):
             raise DataError(f"data.overlap {self.crop} does not fit the {ri.height}x{ri.width} range image")
@@ -372,7 +373,7 @@ class FusionDataset(Dataset):
         """Spherical projection with the configured range view."""
         ri = self.config.range_image
         return spherical_projection(points[:, :3], points[:, 3], height=ri.height, width=ri.width,
-                                    fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg)
+                                    fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg, **self.geometry)
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         fusion = self.purpose == "fusion"
@@ -385,7 +386,7 @@ class FusionDataset(Dataset):
             image = None if frame.image is None else fit_camera(frame.image, None, hw)[0]
             flipped = bool(rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"])
             if flipped:
-                proj = flip_projection(proj)
+                proj = flip_projection(proj, self.geometry["forward"])
                 if image is not None:
                     image = np.ascontiguousarray(image[:, ::-1])
         with _stage("labels + normalisation"):

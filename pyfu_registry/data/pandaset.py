@@ -7,22 +7,27 @@
 ``SEQ/annotations/semseg/NN.pkl.gz`` — DataFrame with a ``class`` column in point order, and
 ``classes.json`` (id -> name, 42 classes).
 
-PyFu keeps the Pandar64 points (``d == 0``), brings them back to the sensor frame with the lidar
-pose and groups the 42 classes into 14 (``resources/pandaset.yaml``). Remission is the intensity
-divided by 255.
+PyFu keeps the Pandar64 points (``d == 0``), brings them back to the lidar frame as the dev kit
+defines it (the inverse of the lidar pose, its ``geometry.lidar_points_to_ego``; forward is -y
+there, see :mod:`..geometry.pandaset_geometry`) and groups the 42 classes into 14
+(``resources/pandaset.yaml``). Remission is the intensity divided by 255. Poses (a ``position``
+and a non-zero ``heading`` quaternion of finite numbers) and intrinsics (finite, positive focal
+lengths) are checked: a bad one raises :class:`DataError` naming the file, frame and value.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from ..errors import DataError
-from ..geometry.pandaset_geometry import sensor_to_camera_pixels, world_to_sensor
+from ..geometry.pandaset_geometry import camera_axis_in_lidar, sensor_to_camera_pixels, world_to_sensor
 from ._io import read_rgb, require_file
 
 PANDAR64 = 0
@@ -77,6 +82,7 @@ class PandaSetFrame:
     pixels_uv: np.ndarray | None  # N x 2 float64, NaN out of view
     in_view: np.ndarray | None    # N bool
     paths: dict[str, str]
+    camera_axis: np.ndarray | None = None  # 3, the camera's optical axis in the lidar frame
 
 
 def frame_files(sequence_dir: str | Path, frame: int, camera: str = "front_camera") -> dict[str, Path]:
@@ -91,11 +97,58 @@ def frame_files(sequence_dir: str | Path, frame: int, camera: str = "front_camer
     }
 
 
-def _pose(path: Path, frame: int) -> dict:
+def _numbers(value: Any, keys: tuple[str, ...], where: str) -> dict[str, float]:
+    """``value[k]`` for each key as finite floats, or a DataError naming the key and the value."""
+    if not isinstance(value, dict):
+        raise DataError(f"{where}: expected an object with {', '.join(keys)}, found {type(value).__name__}")
+    missing = [k for k in keys if k not in value]
+    if missing:
+        raise DataError(f"{where}: missing key(s) {', '.join(missing)}")
+    out = {}
+    for k in keys:
+        v = value[k]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise DataError(f"{where}.{k}: {v!r} is not a finite number")
+        out[k] = float(v)
+    return out
+
+
+def check_pose(pose: Any, where: str) -> dict:
+    """A dev-kit pose checked: ``position`` x, y, z and a non-zero ``heading`` quaternion w, x, y, z."""
+    if not isinstance(pose, dict):
+        raise DataError(f"{where}: expected a pose object (position, heading), found {type(pose).__name__}")
+    for key in ("position", "heading"):
+        if key not in pose:
+            raise DataError(f"{where}: missing key {key!r}")
+    position = _numbers(pose["position"], ("x", "y", "z"), f"{where}.position")
+    heading = _numbers(pose["heading"], ("w", "x", "y", "z"), f"{where}.heading")
+    norm = math.sqrt(sum(v * v for v in heading.values()))
+    if norm < 1e-6:
+        raise DataError(f"{where}.heading: quaternion (w, x, y, z) = ({heading['w']:g}, {heading['x']:g}, "
+                        f"{heading['y']:g}, {heading['z']:g}) has norm {norm:g}: not a rotation")
+    return {"position": position, "heading": heading}
+
+
+def check_intrinsics(intrinsics: Any, where: str) -> dict[str, float]:
+    """A camera's ``intrinsics.json`` checked: finite fx, fy, cx, cy and positive focal lengths."""
+    values = _numbers(intrinsics, ("fx", "fy", "cx", "cy"), where)
+    for k in ("fx", "fy"):
+        if values[k] <= 0:
+            raise DataError(f"{where}.{k}: focal length {values[k]:g} is not positive")
+    return values
+
+
+def read_pose(path: Path, frame: int) -> dict:
+    """Pose ``frame`` of a ``poses.json`` (sensor -> world), checked."""
     poses = _read_json(path)
     if not isinstance(poses, list) or frame >= len(poses):
         raise DataError(f"{path}: no pose for frame {frame}")
-    return poses[frame]
+    return check_pose(poses[frame], f"{path}: frame {frame}")
+
+
+def read_intrinsics(path: Path) -> dict[str, float]:
+    """A camera's ``intrinsics.json`` (fx, fy, cx, cy), checked."""
+    return check_intrinsics(_read_json(path), str(path))
 
 
 def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "front_camera",
@@ -108,7 +161,7 @@ def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "fr
     if missing:
         raise DataError(f"{files['lidar']}: missing column(s) {missing}")
     keep = lidar["d"].to_numpy() == PANDAR64
-    lidar_pose = _pose(files["lidar_poses"], frame)
+    lidar_pose = read_pose(files["lidar_poses"], frame)
     xyz_sensor = world_to_sensor(lidar[["x", "y", "z"]].to_numpy(dtype=np.float64)[keep], lidar_pose)
     points = np.empty((len(xyz_sensor), 4), dtype=np.float32)
     points[:, :3] = xyz_sensor
@@ -121,10 +174,11 @@ def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "fr
         if len(semseg) != len(lidar):
             raise DataError(f"{files['semseg']}: {len(semseg)} labels for a sweep of {len(lidar)} points")
         raw = semseg["class"].to_numpy().astype(np.int64)[keep]
-    image = uv = in_view = None
+    image = uv = in_view = axis = None
     if camera is not None:
         image = read_rgb(files["image"])
-        intrinsics = _read_json(files["intrinsics"])
-        camera_pose = _pose(files["camera_poses"], frame)
+        intrinsics = read_intrinsics(files["intrinsics"])
+        camera_pose = read_pose(files["camera_poses"], frame)
         uv, in_view = sensor_to_camera_pixels(points[:, :3], lidar_pose, camera_pose, intrinsics, image.shape[:2])
-    return PandaSetFrame(points, raw, image, uv, in_view, {k: str(v) for k, v in files.items()})
+        axis = camera_axis_in_lidar(lidar_pose, camera_pose)
+    return PandaSetFrame(points, raw, image, uv, in_view, {k: str(v) for k, v in files.items()}, axis)

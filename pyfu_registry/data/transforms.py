@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..geometry.spherical import SphericalProjection
+from ..geometry.spherical import SphericalProjection, lateral_axis
 from ..specs import Crop
 from . import _io  # noqa: F401 - OpenCV single-threaded (see _io), also when transforms are used alone
 
@@ -42,11 +42,13 @@ PAD_COLOUR = tuple(int(round(m * 255)) for m in IMAGENET_MEAN)
 
 # ---------------------------------------------------------------- fusion (point level, any crop)
 
-def flip_projection(proj: SphericalProjection) -> SphericalProjection:
-    """The projection of the left-right mirrored scan: columns reversed, ``y`` negated."""
+def flip_projection(proj: SphericalProjection, forward: str = "+x") -> SphericalProjection:
+    """The projection of the left-right mirrored scan: columns reversed, the lateral coordinate
+    negated (``y`` for an x-forward sensor, ``x`` for PandaSet's y-forward Pandar64)."""
     width = proj.width
     images = proj.images[:, :, ::-1].copy()
-    np.negative(images[2], out=images[2], where=proj.mask[:, ::-1])
+    channel = 1 + lateral_axis(forward)  # images: range, x, y, z, remission
+    np.negative(images[channel], out=images[channel], where=proj.mask[:, ::-1])
     return replace(
         proj,
         proj_x=(width - 1 - proj.proj_x).astype(np.int64),

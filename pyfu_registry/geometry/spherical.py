@@ -5,6 +5,13 @@ Per point: ``yaw = -atan2(y, x)``, ``pitch = asin(z / r)``, column ``0.5 (yaw/pi
 order of decreasing range so the closest point of a pixel wins it. Arithmetic runs in the
 points' own float dtype (float32 for ``.bin`` scans), as the reference tool does, so that
 pixel assignments agree bit for bit near pixel borders.
+
+Two options leave that default untouched: ``forward`` names the sensor axis that is yaw 0 (the
+centre column; yaw grows clockwise seen from above, towards the sensor's right), for sensors
+whose frame is not x-forward (PandaSet's Pandar64: ``"-y"``, see
+:mod:`.pandaset_geometry`); ``row_elevations_deg`` (one elevation per row, top row first) maps
+each point to the row of the nearest beam elevation instead of the uniform pitch, so a lidar
+with unevenly spaced beams fills one row per laser.
 """
 
 from __future__ import annotations
@@ -89,16 +96,69 @@ def _range(points: np.ndarray) -> np.ndarray:
     return np.sqrt(depth, out=depth)
 
 
+#: Sensor axis at yaw 0 -> (index, sign) of the forward and the left coordinate (z up).
+_FORWARD_AXES: dict[str, tuple[tuple[int, float], tuple[int, float]]] = {
+    "+x": ((0, 1.0), (1, 1.0)), "-x": ((0, -1.0), (1, -1.0)),
+    "+y": ((1, 1.0), (0, -1.0)), "-y": ((1, -1.0), (0, 1.0)),
+}
+FORWARD_AXES: tuple[str, ...] = tuple(_FORWARD_AXES)
+
+
+def forward_left(points: np.ndarray, forward: str = "+x") -> tuple[np.ndarray, np.ndarray]:
+    """The points' forward and left coordinates for a sensor whose yaw-0 axis is ``forward``
+    (an exact sign and swap of x, y: no rounding)."""
+    if forward not in _FORWARD_AXES:
+        raise ValueError(f"forward must be one of {', '.join(FORWARD_AXES)}, got {forward!r}")
+    (fi, fs), (li, ls) = _FORWARD_AXES[forward]
+    ahead = points[:, fi] if fs > 0 else -points[:, fi]
+    left = points[:, li] if ls > 0 else -points[:, li]
+    return ahead, left
+
+
+def lateral_axis(forward: str = "+x") -> int:
+    """Index (0 = x, 1 = y) of the sensor axis across the yaw-0 direction (what a left-right mirror negates)."""
+    if forward not in _FORWARD_AXES:
+        raise ValueError(f"forward must be one of {', '.join(FORWARD_AXES)}, got {forward!r}")
+    return _FORWARD_AXES[forward][1][0]
+
+
+def check_row_elevations(row_elevations_deg: Sequence[float], height: int) -> np.ndarray:
+    """The per-row beam elevations as float64, checked: one per row, strictly decreasing, finite."""
+    elevations = np.asarray(row_elevations_deg, dtype=np.float64).reshape(-1)
+    if elevations.shape[0] != height:
+        raise ValueError(f"row_elevations_deg has {elevations.shape[0]} values for {height} rows")
+    if not np.all(np.isfinite(elevations)) or not np.all(np.diff(elevations) < 0):
+        raise ValueError("row_elevations_deg must be finite and strictly decreasing (top row first)")
+    return elevations
+
+
+def beam_rows(pitch_rad: np.ndarray, row_elevations_deg: Sequence[float]) -> np.ndarray:
+    """Row of the nearest beam elevation for each pitch (radians); NaN goes to row 0."""
+    elevations = np.deg2rad(np.asarray(row_elevations_deg, dtype=np.float64))
+    # Borders half way between neighbouring beams; a point's row counts the borders above it.
+    borders = -(elevations[:-1] + elevations[1:]) / 2.0
+    pitch = np.asarray(pitch_rad, dtype=np.float64)
+    rows = np.searchsorted(borders, -pitch, side="left").astype(np.int64)
+    rows[np.isnan(pitch)] = 0
+    return rows
+
+
 def spherical_pixels(
-    points: np.ndarray, *, height: int, width: int, fov_up: float, fov_down: float
+    points: np.ndarray, *, height: int, width: int, fov_up: float, fov_down: float,
+    forward: str = "+x", row_elevations_deg: Sequence[float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-point (column, row, range) of the spherical projection, without building images.
 
     A NaN column or row is replaced by 0 before clamping. A point at the origin has
     ``yaw = -atan2(0, 0) = 0`` and a NaN pitch, so it parks at row 0, column ``W / 2``;
-    it never claims a pixel (see :func:`spherical_projection`).
+    it never claims a pixel (see :func:`spherical_projection`). ``forward`` and
+    ``row_elevations_deg``: see the module docstring (``fov_up`` / ``fov_down`` are then unused
+    for rows).
     """
     points = _as_float_points(points)
+    if forward != "+x" or row_elevations_deg is not None:
+        return _pixels_with_geometry(points, height, width, forward, row_elevations_deg,
+                                     fov_up=fov_up, fov_down=fov_down)
     # The angles below are Python floats, so numpy keeps the points' dtype throughout
     # (float32 for float32 scans) exactly as RangeNet++'s laserscan.py does; the in-place
     # steps keep its operation order, so every rounding is the same.
@@ -123,6 +183,30 @@ def spherical_pixels(
     proj_x = _pixel_index(col, width)
     proj_y = _pixel_index(row, height)
     return proj_x, proj_y, depth
+
+
+def _pixels_with_geometry(points: np.ndarray, height: int, width: int, forward: str,
+                          row_elevations_deg: Sequence[float] | None, *, fov_up: float, fov_down: float
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`spherical_pixels` for another yaw-0 axis and / or per-beam rows."""
+    ahead, left = forward_left(points, forward)
+    depth = _range(points)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        col = np.arctan2(left, ahead)
+        np.negative(col, out=col)
+        col /= np.pi
+        col += 1.0
+        col *= 0.5
+        col *= width
+        pitch = np.arcsin(np.divide(points[:, 2], depth))
+    if row_elevations_deg is None:
+        fov_rad = abs(fov_down / 180.0 * np.pi) + abs(fov_up / 180.0 * np.pi)
+        with np.errstate(invalid="ignore"):
+            row = (1.0 - (pitch + abs(fov_down / 180.0 * np.pi)) / fov_rad) * height
+        proj_y = _pixel_index(row, height)
+    else:
+        proj_y = beam_rows(pitch, check_row_elevations(row_elevations_deg, height))
+    return _pixel_index(col, width), proj_y, depth
 
 
 def _pixel_index(coordinate: np.ndarray, size: int) -> np.ndarray:
@@ -184,6 +268,8 @@ def spherical_projection(
     fov_up: float,
     fov_down: float,
     winner_selection: str = "minimum",
+    forward: str = "+x",
+    row_elevations_deg: Sequence[float] | None = None,
 ) -> SphericalProjection:
     """Project ``points`` (N x 3, sensor frame) to an ``height x width`` range view (fov in degrees).
 
@@ -191,7 +277,8 @@ def spherical_projection(
     never claim a pixel. ``winner_selection`` ``"minimum"`` (default) finds winners by a
     per-pixel minimum in O(N) and falls back to the reference's argsort for a scan with an exact
     range tie inside a pixel, so its output always equals ``"argsort"``, the RangeNet++ algorithm
-    (argsort by range, then scatter), kept as the agreement oracle.
+    (argsort by range, then scatter), kept as the agreement oracle. ``forward`` and
+    ``row_elevations_deg``: see the module docstring.
     """
     if winner_selection not in ("minimum", "argsort"):
         raise ValueError(f"winner_selection must be 'minimum' or 'argsort', got {winner_selection!r}")
@@ -203,10 +290,13 @@ def spherical_projection(
     if remission.shape[0] != n:
         raise ValueError(f"remission has {remission.shape[0]} values for {n} points")
 
-    if winner_selection == "argsort":
+    default_geometry = forward == "+x" and row_elevations_deg is None
+    if winner_selection == "argsort" and default_geometry:
         proj_x, proj_y, depth = _reference_pixels(points, height, width, fov_up, fov_down)
     else:
-        proj_x, proj_y, depth = spherical_pixels(points, height=height, width=width, fov_up=fov_up, fov_down=fov_down)
+        proj_x, proj_y, depth = spherical_pixels(points, height=height, width=width, fov_up=fov_up,
+                                                 fov_down=fov_down, forward=forward,
+                                                 row_elevations_deg=row_elevations_deg)
     pixel = proj_y * width + proj_x
     usable = _claims_pixel(depth)
     size = height * width

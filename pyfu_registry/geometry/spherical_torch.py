@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .spherical import spherical_pixels, spherical_projection
+from .spherical import _FORWARD_AXES, check_row_elevations, spherical_pixels, spherical_projection
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,8 +43,8 @@ def _pixel_index(coordinate: torch.Tensor, size: int) -> torch.Tensor:
     return coordinate.clamp_(0, size - 1).to(torch.int64)
 
 
-def _pixels(points: torch.Tensor, height: int, width: int, fov_up: float, fov_down: float
-            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _pixels(points: torch.Tensor, height: int, width: int, fov_up: float, fov_down: float,
+            forward: str = "+x", row_elevations_deg=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per-point (column, row, range), ``B x N`` each.
 
     On CPU the numpy projection's own function computes them, because torch's float32 atan2,
@@ -54,7 +54,8 @@ def _pixels(points: torch.Tensor, height: int, width: int, fov_up: float, fov_do
     batch, n = points.shape[:2]
     if points.device.type == "cpu":
         flat = points[..., :3].reshape(-1, 3).numpy()
-        px, py, depth = spherical_pixels(flat, height=height, width=width, fov_up=fov_up, fov_down=fov_down)
+        px, py, depth = spherical_pixels(flat, height=height, width=width, fov_up=fov_up, fov_down=fov_down,
+                                         forward=forward, row_elevations_deg=row_elevations_deg)
         return (torch.from_numpy(px).view(batch, n), torch.from_numpy(py).view(batch, n),
                 torch.from_numpy(depth).view(batch, n))
     fov_up_rad = fov_up / 180.0 * math.pi
@@ -62,8 +63,18 @@ def _pixels(points: torch.Tensor, height: int, width: int, fov_up: float, fov_do
     fov_rad = abs(fov_down_rad) + abs(fov_up_rad)
     x, y, z = points[..., 0], points[..., 1], points[..., 2]
     depth = torch.sqrt(x * x + y * y + z * z)
-    col = (-torch.atan2(y, x) / math.pi + 1.0) * 0.5 * width
-    row = (1.0 - (torch.asin(z / depth) + abs(fov_down_rad)) / fov_rad) * height
+    if forward not in _FORWARD_AXES:
+        raise ValueError(f"forward must be one of {', '.join(_FORWARD_AXES)}, got {forward!r}")
+    (fi, fs), (li, ls) = _FORWARD_AXES[forward]
+    ahead, left = points[..., fi] * fs, points[..., li] * ls
+    col = (-torch.atan2(left, ahead) / math.pi + 1.0) * 0.5 * width
+    pitch = torch.asin(z / depth)
+    if row_elevations_deg is not None:
+        elevations = torch.as_tensor(check_row_elevations(row_elevations_deg, height), device=points.device)
+        borders = -torch.deg2rad(elevations[:-1] + elevations[1:]) / 2.0
+        rows = torch.bucketize(-pitch.double(), borders, right=False)
+        return _pixel_index(col, width), rows.masked_fill_(torch.isnan(pitch), 0), depth
+    row = (1.0 - (pitch + abs(fov_down_rad)) / fov_rad) * height
     return _pixel_index(col, width), _pixel_index(row, height), depth
 
 
@@ -76,11 +87,14 @@ def spherical_projection_batched(
     width: int,
     fov_up: float,
     fov_down: float,
+    forward: str = "+x",
+    row_elevations_deg=None,
 ) -> BatchedProjection:
     """Project a batch of scans ``B x N x 4`` (x, y, z, remission; sensor frame) on their device.
 
     ``num_points`` (``B``) gives each scan's real length; points beyond it are padding and never
-    claim a pixel. Fields of view in degrees.
+    claim a pixel. Fields of view in degrees; ``forward`` and ``row_elevations_deg`` as in
+    :func:`~.spherical.spherical_projection`.
     """
     if points.ndim != 3 or points.shape[-1] < 4:
         raise ValueError(f"points must be B x N x 4 (x, y, z, remission), got shape {tuple(points.shape)}")
@@ -93,7 +107,8 @@ def spherical_projection_batched(
     num_points = num_points.to(device=device, dtype=torch.int64)
     real = torch.arange(n, device=device)[None, :] < num_points[:, None]
 
-    proj_x, proj_y, depth = _pixels(points, height, width, fov_up, fov_down)
+    geometry = {"forward": forward, "row_elevations_deg": row_elevations_deg}
+    proj_x, proj_y, depth = _pixels(points, height, width, fov_up, fov_down, **geometry)
     proj_x.masked_fill_(~real, 0)
     proj_y.masked_fill_(~real, 0)
 
@@ -120,15 +135,18 @@ def spherical_projection_batched(
     images = per_point.gather(2, gather_at).view(batch, 5, height, width)
     unproj_range = depth.masked_fill(~real, 0.0)
     for b in tied:
-        _reference_into(b, points, int(num_points[b]), height, width, fov_up, fov_down, index_image, images, mask)
+        _reference_into(b, points, int(num_points[b]), (height, width, fov_up, fov_down), geometry,
+                        index_image, images, mask)
     return BatchedProjection(proj_x, proj_y, unproj_range, index_image, images, mask)
 
 
-def _reference_into(b: int, points: torch.Tensor, count: int, height: int, width: int, fov_up: float,
-                    fov_down: float, index_image: torch.Tensor, images: torch.Tensor, mask: torch.Tensor) -> None:
+def _reference_into(b: int, points: torch.Tensor, count: int, view: tuple[int, int, float, float], geometry: dict,
+                    index_image: torch.Tensor, images: torch.Tensor, mask: torch.Tensor) -> None:
     """Overwrite scan ``b``'s images with the numpy projection (its argsort settles range ties)."""
+    height, width, fov_up, fov_down = view
     scan = points[b, :count].detach().cpu().numpy()
-    proj = spherical_projection(scan[:, :3], scan[:, 3], height=height, width=width, fov_up=fov_up, fov_down=fov_down)
+    proj = spherical_projection(scan[:, :3], scan[:, 3], height=height, width=width, fov_up=fov_up,
+                                fov_down=fov_down, **geometry)
     index_image[b] = torch.from_numpy(proj.index_image).to(index_image.device)
     images[b] = torch.from_numpy(np.ascontiguousarray(proj.images)).to(images.device)
     mask[b] = torch.from_numpy(proj.mask).to(mask.device)

@@ -12,8 +12,10 @@ from .scene import MATERIAL_LABELS, MATERIAL_REMISSION, Scene
 
 @dataclass(frozen=True)
 class ScannerConfig:
-    """Beams spread evenly from ``elevation_up_deg`` to ``elevation_down_deg``; one firing per
-    column, columns centred on the range-view columns of a ``columns``-wide image."""
+    """Beams spread evenly from ``elevation_up_deg`` to ``elevation_down_deg``, or, with
+    ``beam_table`` (a shipped table, :mod:`..beam_tables`), at the table's laser elevations and
+    horizontal offsets (``beams`` thins the table); one firing per column, columns centred on the
+    range-view columns of a ``columns``-wide image (plus each laser's offset)."""
 
     beams: int = 64
     columns: int = 2048
@@ -24,15 +26,30 @@ class ScannerConfig:
     range_noise_m: float = 0.02
     remission_noise: float = 0.03
     dropout: float = 0.03
+    beam_table: str | None = None
+
+
+def beam_angles_deg(config: ScannerConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Elevation and horizontal offset (degrees) of each beam, top beam first."""
+    if config.beam_table is None:
+        return np.linspace(config.elevation_up_deg, config.elevation_down_deg, config.beams), np.zeros(config.beams)
+    from ..beam_tables import load_beam_table
+
+    table = load_beam_table(config.beam_table).thinned(config.beams)
+    order = np.argsort(-table.elevation_deg, kind="stable")
+    return table.elevation_deg[order], table.azimuth_offset_deg[order]
 
 
 def beam_directions(config: ScannerConfig) -> np.ndarray:
-    """Unit ray directions (``beams * columns`` × 3, sensor frame), beam-major, top beam first."""
-    elevation = np.deg2rad(np.linspace(config.elevation_up_deg, config.elevation_down_deg, config.beams))
-    # Column j's centre in the range view: yaw = ((j + 0.5) / W * 2 - 1) * pi, and yaw = -atan2(y, x).
+    """Unit ray directions (``beams * columns`` × 3, sensor frame x forward, y left, z up),
+    beam-major, top beam first."""
+    elevation_deg, offset_deg = beam_angles_deg(config)
+    # Column j's centre in the range view: yaw = ((j + 0.5) / W * 2 - 1) * pi, and yaw = -atan2(y, x);
+    # a laser's horizontal offset turns it further clockwise (yaw grows to the right).
     yaw = ((np.arange(config.columns) + 0.5) / config.columns * 2.0 - 1.0) * np.pi
-    azimuth = -yaw
-    el, az = np.meshgrid(elevation, azimuth, indexing="ij")
+    yaw = yaw[None, :] + np.deg2rad(offset_deg)[:, None]
+    el = np.broadcast_to(np.deg2rad(elevation_deg)[:, None], yaw.shape)
+    az = -yaw
     return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
 
 

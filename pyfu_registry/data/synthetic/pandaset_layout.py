@@ -3,23 +3,29 @@
 
 Per sequence ``OUT/SEQ/`` (three digits, as PandaSet names them):
 
-* ``lidar/NN.pkl.gz`` — gzipped pandas DataFrame, columns ``x, y, z`` (world frame), ``i``
-  (intensity 0..255), ``t`` (time, s), ``d`` (0 = the 360° Pandar64, 1 = the front PandarGT);
-  ``lidar/poses.json`` (sensor -> world: ``position`` + ``heading`` quaternion w, x, y, z) and
-  ``lidar/timestamps.json``;
+* ``lidar/NN.pkl.gz`` — gzipped pandas DataFrame, columns ``x, y, z`` (world frame, float64),
+  ``i`` (intensity 0..255), ``t`` (time of each firing, float64 s), ``d`` (0 = the 360° Pandar64,
+  1 = the front PandarGT); ``lidar/poses.json`` (sensor -> world: ``position`` + ``heading``
+  quaternion w, x, y, z) and ``lidar/timestamps.json``;
 * ``annotations/semseg/NN.pkl.gz`` — DataFrame with one ``class`` column in point order (both
   sensors), PandaSet's class ids; ``annotations/semseg/classes.json`` (id -> name, 42 classes);
+* ``annotations/cuboids/NN.pkl.gz`` — DataFrame with the dev kit's cuboid columns and no rows
+  (the synthetic set has no cuboid labels; an empty frame is valid in that format);
 * ``camera/front_camera/NN.jpg`` with ``intrinsics.json`` (fx, fy, cx, cy: PandaSet's front
   camera scaled to the image size), ``poses.json`` (camera -> world, camera frame x right,
   y down, z forward) and ``timestamps.json``;
 * ``meta/gps.json`` and ``meta/timestamps.json``.
 
+The frames are PandaSet's (:mod:`...geometry.pandaset_geometry`): the Pandar64's frame has the
+vehicle's forward along -y, its left along +x, z up, and the front camera sits where the dev
+kit's static calibration puts it (its rotation and offset relative to the lidar, intrinsics
+scaled to the image). The Pandar64 fires at its real laser elevations and horizontal offsets
+(``resources/pandar64_beams.csv``; ``--beams 32`` thins the table to every second laser).
 ``OUT/stats.json`` (not part of PandaSet) holds the range-image normalisation over the Pandar64
 points in the sensor frame, as :mod:`.writer` does for the SemanticKITTI layout. Each sequence
 places its street in a world frame of its own (a random heading and offset), so a reader that
-skips the world -> sensor transform sees wrong ranges. The lidar's sensor frame has x forward
-(the street direction), y left, z up. Deterministic in ``(seed, sequence, frame)``; every file is
-written atomically.
+skips the world -> sensor transform sees wrong ranges. Deterministic in ``(seed, sequence,
+frame)``; every file is written atomically.
 """
 
 from __future__ import annotations
@@ -34,7 +40,9 @@ import numpy as np
 import pandas as pd
 
 from ...errors import DataError
-from ...geometry.pandaset_geometry import pose_to_matrix
+from ...geometry.pandaset_geometry import (
+    FRONT_CAMERA_HW, FRONT_CAMERA_INTRINSICS, front_camera_from_lidar,
+)
 from .._io import atomic_path, write_image_atomic, write_text_atomic
 from ..label_config import load_label_config
 from .camera import render
@@ -50,18 +58,25 @@ PANDASET_CLASS = {
 }
 _RAW_TO_PANDASET = {MATERIALS[name].label: cls for name, cls in PANDASET_CLASS.items()}
 
-#: PandaSet front camera (1920 x 1080), approximately: ~52° x 31°, principal point above centre.
-FRONT_CAMERA = {"hw": (1080, 1920), "fx": 1970.0, "fy": 1970.0, "cx": 970.0, "cy": 483.3}
-#: Front camera position in the lidar frame (m): slightly ahead of and below the roof lidar.
-CAMERA_OFFSET_M = (0.15, 0.0, -0.35)
+#: PandaSet front camera (1920 x 1080, ~52° x 31°), the dev kit's calibration.
+FRONT_CAMERA = {"hw": FRONT_CAMERA_HW, **FRONT_CAMERA_INTRINSICS}
+#: Scanner frame (x forward, y left, z up: the street generator's axes) -> Pandar64 frame
+#: (forward -y, left +x, z up). A signed permutation: exact in floating point.
+SENSOR_FROM_SCANNER = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+#: Columns of the dev kit's cuboid DataFrames (annotations.Cuboids).
+CUBOID_COLUMNS = (
+    "uuid", "label", "yaw", "stationary", "camera_used", "position.x", "position.y", "position.z",
+    "dimensions.x", "dimensions.y", "dimensions.z", "attributes.object_motion", "attributes.rider_status",
+    "attributes.pedestrian_behavior", "attributes.pedestrian_age", "cuboids.sensor_id", "cuboids.sibling_id",
+)
 _FRAME_SECONDS = 0.1
 _START_TIME = 1_557_540_000.0  # seconds since the epoch, a PandaSet-like recording time
 
 
 def pandar64() -> ScannerConfig:
-    """Pandar64-like 360° lidar: 64 beams, +15° ... -25°, 1800 firings per turn, roof mount."""
+    """Pandar64 360° lidar: its 64 lasers (+14.87° ... -24.91°), 1800 firings per turn, roof mount."""
     return ScannerConfig(beams=64, columns=1800, elevation_up_deg=15.0, elevation_down_deg=-25.0,
-                         mount_height_m=1.9, max_range_m=200.0)
+                         mount_height_m=1.9, max_range_m=200.0, beam_table="pandar64")
 
 
 def pandar_gt(config: ScannerConfig) -> ScannerConfig:
@@ -96,13 +111,16 @@ def front_camera_intrinsics(image_hw: tuple[int, int]) -> dict[str, float]:
             "cx": FRONT_CAMERA["cx"] * sx, "cy": FRONT_CAMERA["cy"] * sy}
 
 
-def _lidar_to_camera() -> np.ndarray:
-    """4x4 lidar (x forward, y left, z up) -> camera (x right, y down, z forward) transform."""
-    rotation = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+def _homogeneous(rotation: np.ndarray) -> np.ndarray:
     out = np.eye(4)
     out[:3, :3] = rotation
-    out[:3, 3] = -rotation @ np.asarray(CAMERA_OFFSET_M)
     return out
+
+
+def _scanner_to_camera() -> np.ndarray:
+    """4x4 scanner frame -> front camera: the dev kit's lidar -> camera calibration after the
+    scanner -> Pandar64 axes (what the renderer needs: its rays start in the scanner's axes)."""
+    return front_camera_from_lidar() @ _homogeneous(SENSOR_FROM_SCANNER)
 
 
 def matrix_to_pose(matrix: np.ndarray) -> dict:
@@ -134,9 +152,10 @@ def _world_from_scene(config: PandaSetSynthConfig, sequence: str) -> np.ndarray:
 
 
 def _lidar_pose(config: PandaSetSynthConfig, world: np.ndarray, frame: int) -> np.ndarray:
+    """Pandar64 -> world: the scanner's place on the street, in the Pandar64's axes."""
     ego = np.eye(4)
     ego[:3, 3] = (frame * config.step_m, config.ego_lane_y, config.scanner.mount_height_m)
-    return world @ ego
+    return world @ ego @ _homogeneous(SENSOR_FROM_SCANNER.T)
 
 
 def _pickle_atomic(path: Path, frame: pd.DataFrame) -> None:
@@ -161,8 +180,10 @@ def _frame_job(config: PandaSetSynthConfig, sequence: str, frame: int, scene: Sc
     columns = {k: [] for k in ("x", "y", "z", "i", "t", "d")}
     classes = []
     for sensor, points, labels in sweeps:
-        xyz_world = points[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
-        azimuth = np.mod(-np.arctan2(points[:, 1], points[:, 0]), 2 * np.pi) / (2 * np.pi)
+        xyz_sensor = points[:, :3].astype(np.float64) @ SENSOR_FROM_SCANNER.T
+        xyz_world = xyz_sensor @ pose[:3, :3].T + pose[:3, 3]
+        # Firing time within the sweep (float64: a float32 time of day has 128 s steps).
+        azimuth = np.mod(-np.arctan2(points[:, 1], points[:, 0]).astype(np.float64), 2 * np.pi) / (2 * np.pi)
         for k, values in zip("xyz", xyz_world.T):
             columns[k].append(values)
         columns["i"].append(np.round(points[:, 3].astype(np.float64) * 255.0))
@@ -173,13 +194,15 @@ def _frame_job(config: PandaSetSynthConfig, sequence: str, frame: int, scene: Sc
     name = f"{frame:02d}.pkl.gz"
     _pickle_atomic(seq / "lidar" / name, pd.DataFrame({k: np.concatenate(v) for k, v in columns.items()}))
     _pickle_atomic(seq / "annotations" / "semseg" / name, pd.DataFrame({"class": np.concatenate(classes)}))
+    _pickle_atomic(seq / "annotations" / "cuboids" / name, pd.DataFrame({c: [] for c in CUBOID_COLUMNS}))
     k = front_camera_intrinsics(config.image_hw)
     calib = {"P2": np.array([[k["fx"], 0.0, k["cx"], 0.0], [0.0, k["fy"], k["cy"], 0.0], [0.0, 0.0, 1.0, 0.0]]),
-             "Tr": _lidar_to_camera()}
+             "Tr": _scanner_to_camera()}
     rgb, _ = render(scene, np.array([ego[0], ego[1], config.scanner.mount_height_m]), calib, config.image_hw)
     write_image_atomic(seq / "camera" / "front_camera" / f"{frame:02d}.jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
-    p64 = sweeps[0][1]
-    feats = np.concatenate([np.linalg.norm(p64[:, :3], axis=1, keepdims=True), p64], axis=1).astype(np.float64)
+    p64 = sweeps[0][1].astype(np.float64)
+    p64[:, :3] = p64[:, :3] @ SENSOR_FROM_SCANNER.T
+    feats = np.concatenate([np.linalg.norm(p64[:, :3], axis=1, keepdims=True), p64], axis=1)
     return np.stack([np.full(5, len(p64), dtype=np.float64), feats.sum(axis=0), (feats ** 2).sum(axis=0)])
 
 
@@ -192,7 +215,7 @@ def _write_sequence_files(config: PandaSetSynthConfig, sequence: str, root: Path
     seq = root / sequence
     world = _world_from_scene(config, sequence)
     lidar_poses = [_lidar_pose(config, world, f) for f in range(config.scans)]
-    camera_from_lidar = np.linalg.inv(_lidar_to_camera())
+    camera_from_lidar = np.linalg.inv(front_camera_from_lidar())
     times = [_START_TIME + f * _FRAME_SECONDS for f in range(config.scans)]
     _write_json(seq / "lidar" / "poses.json", [matrix_to_pose(p) for p in lidar_poses])
     _write_json(seq / "lidar" / "timestamps.json", times)
@@ -202,7 +225,7 @@ def _write_sequence_files(config: PandaSetSynthConfig, sequence: str, root: Path
     _write_json(cam / "intrinsics.json", front_camera_intrinsics(config.image_hw))
     names = load_label_config("pandaset").labels
     _write_json(seq / "annotations" / "semseg" / "classes.json", {str(i): names[i] for i in range(1, 43)})
-    heading = world[:3, 0]
+    heading = world[:3, 0]  # the street direction: the vehicle's forward
     speed = config.step_m / _FRAME_SECONDS
     _write_json(seq / "meta" / "timestamps.json", times)
     _write_json(seq / "meta" / "gps.json", [
@@ -212,7 +235,8 @@ def _write_sequence_files(config: PandaSetSynthConfig, sequence: str, root: Path
 
 
 #: Per-frame files of a PandaSet sequence folder (folder -> file ending).
-_FRAME_FOLDERS = {"lidar": ".pkl.gz", "annotations/semseg": ".pkl.gz", "camera/front_camera": ".jpg"}
+_FRAME_FOLDERS = {"lidar": ".pkl.gz", "annotations/semseg": ".pkl.gz", "annotations/cuboids": ".pkl.gz",
+                  "camera/front_camera": ".jpg"}
 
 
 def write_pandaset(out: str | Path, config: PandaSetSynthConfig, *, overwrite: bool = False,
