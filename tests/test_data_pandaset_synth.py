@@ -75,6 +75,89 @@ def test_layout_files(pandaset_root) -> None:
     assert set(json.loads((seq / "camera" / "front_camera" / "intrinsics.json").read_text())) == {"fx", "fy", "cx", "cy"}
 
 
+# ---------------------------------------------------------------- the dev kit's reading rules
+# Written from the dev kit's documented format (github.com/scaleapi/pandaset-devkit, python/pandaset:
+# dataset.py, sequence.py, sensors.py, annotations.py, meta.py, geometry.py), not copied from it; the
+# dev kit itself runs in scripts/check_pandaset_devkit.py.
+
+def _devkit_subdirectories(directory: Path) -> list[Path]:
+    return [p for p in directory.iterdir() if p.is_dir()]
+
+
+def _devkit_rotation(q: dict) -> np.ndarray:
+    """Rotation of a heading quaternion by rotating the unit vectors (q v q*), not by a matrix formula."""
+    w, v = q["w"], np.array([q["x"], q["y"], q["z"]])
+    norm = np.sqrt(w * w + v @ v)
+    w, v = w / norm, v / norm
+    return np.stack([e + 2 * w * np.cross(v, e) + 2 * np.cross(v, np.cross(v, e)) for e in np.eye(3)], axis=1)
+
+
+def _devkit_matrix(pose: dict) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = _devkit_rotation(pose["heading"])
+    out[:3, 3] = [pose["position"][k] for k in "xyz"]
+    return out
+
+
+def test_layout_loads_by_the_devkit_reading_rules(pandaset_root) -> None:
+    """What ``DataSet(root)[seq].load()`` reads, read by its rules: every sequence folder has the
+    ``lidar``, ``camera/*``, ``meta`` and ``annotations/{cuboids,semseg}`` folders it looks for,
+    each sensor's sorted data files with ``poses.json`` and ``timestamps.json`` of the same
+    length, float64 point times that differ within a sweep, cuboid frames with the documented
+    columns; and the dev kit's geometry (``lidar_points_to_ego``, ``projection``) gives the
+    reader's points and in-view set."""
+    from PIL import Image
+
+    sequences = _devkit_subdirectories(pandaset_root)
+    assert sorted(p.name for p in sequences) == ["001", "002"]  # stats.json is a file: not a sequence
+    for seq in sequences:
+        found = {p.name for p in _devkit_subdirectories(seq)}
+        assert {"lidar", "camera", "meta", "annotations"} <= found
+        assert {"cuboids", "semseg"} <= {p.name for p in _devkit_subdirectories(seq / "annotations")}
+        lidar_files = sorted((seq / "lidar").glob("*.pkl.gz"))
+        n = len(lidar_files)
+        assert n == 3
+        for folder, pattern in (("camera/front_camera", "*.jpg"), ("annotations/semseg", "*.pkl.gz"),
+                                ("annotations/cuboids", "*.pkl.gz")):
+            assert len(sorted((seq / folder).glob(pattern))) == n, folder
+        for sensor in ("lidar", "camera/front_camera"):
+            for name in ("poses.json", "timestamps.json"):
+                assert len(json.loads((seq / sensor / name).read_text())) == n, (sensor, name)
+        for name in ("gps.json", "timestamps.json"):
+            assert len(json.loads((seq / "meta" / name).read_text())) == n
+        assert {"lat", "long", "height", "xvel", "yvel"} <= set(json.loads((seq / "meta" / "gps.json").read_text())[0])
+        intrinsics = json.loads((seq / "camera" / "front_camera" / "intrinsics.json").read_text())
+        classes = json.loads((seq / "annotations" / "semseg" / "classes.json").read_text())
+        assert classes["13"] == "Car"
+        lidar_poses = json.loads((seq / "lidar" / "poses.json").read_text())
+        camera_poses = json.loads((seq / "camera" / "front_camera" / "poses.json").read_text())
+        for frame, path in enumerate(lidar_files):
+            sweep = pd.read_pickle(path)  # the dev kit reads with compression inferred from .gz
+            assert sweep["t"].dtype == np.float64 and sweep["x"].dtype == np.float64
+            assert sweep["t"].nunique() > len(sweep) // 4  # one time per firing, not one per sweep
+            cuboids = pd.read_pickle(seq / "annotations" / "cuboids" / path.name)
+            assert {"uuid", "label", "yaw", "stationary", "camera_used", "position.x", "position.y", "position.z",
+                    "dimensions.x", "dimensions.y", "dimensions.z", "cuboids.sensor_id"} <= set(cuboids.columns)
+            semseg = pd.read_pickle(seq / "annotations" / "semseg" / path.name)
+            p64 = sweep.loc[sweep["d"] == 0]
+            world = p64[["x", "y", "z"]].to_numpy()
+            ego = (np.linalg.inv(_devkit_matrix(lidar_poses[frame])) @ np.c_[world, np.ones(len(world))].T).T[:, :3]
+            ours = pandaset.load_frame(seq, frame)
+            np.testing.assert_allclose(ours.points[:, :3], ego, atol=1e-4)
+            np.testing.assert_array_equal(ours.raw_labels, semseg["class"].to_numpy()[p64.index.to_numpy()])
+            image = Image.open(seq / "camera" / "front_camera" / f"{frame:02d}.jpg")
+            np.testing.assert_array_equal(np.asarray(image.convert("RGB")), ours.image)
+            camera = np.linalg.inv(_devkit_matrix(camera_poses[frame])) @ np.c_[world, np.ones(len(world))].T
+            depth = camera[2]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = intrinsics["fx"] * camera[0] / depth + intrinsics["cx"]
+                v = intrinsics["fy"] * camera[1] / depth + intrinsics["cy"]
+            w, h = image.size
+            in_view = (depth > 0) & (u > 0) & (u < w) & (v > 0) & (v < h)
+            assert in_view.sum() > 20
+            np.testing.assert_array_equal(ours.in_view, in_view)
+
+
 def test_reader_gets_the_sensor_frame_points_back(pandaset_root) -> None:
     """World frame on disk, the Pandar64's frame after the reader (forward -y, left +x): the
     points the scanner produced (x forward, y left), turned into PandaSet's axes."""
@@ -133,6 +216,35 @@ def test_overlap_finds_the_front_camera_window(toy_overlap) -> None:
     # The front camera (~52 deg wide) around yaw 0 (column W / 2).
     assert abs(crop["width"] - COLUMNS * 52 / 360) <= 4
     assert crop["left"] + crop["width"] / 2 == COLUMNS / 2
+
+
+def test_front_camera_points_fall_inside_the_computed_crop(pandaset_root, toy_overlap) -> None:
+    """Every Pandar64 point the front camera sees lands, in the recipes' range view (rows per
+    laser, yaw 0 on -y), inside the crop `pyfu data overlap` computed; and the camera's axis
+    measured from the poses is the dev kit's calibration axis, just right of yaw 0."""
+    from pyfu_registry.data.config import DataConfig
+    from pyfu_registry.data.datasets import build_dataset
+
+    o = toy_overlap["overlap"]
+    assert toy_overlap["forward_axis"] == "-y"
+    np.testing.assert_allclose(toy_overlap["camera"]["axis"], [-0.0274, -0.9995, -0.0124], atol=1e-3)
+    assert 1.0 < toy_overlap["camera"]["yaw_deg"] < 2.0
+    config = DataConfig.model_validate({
+        "dataset": "pandaset", "root": str(pandaset_root), "train_sequences": ["001", "002"], "valid_sequences": ["002"],
+        "range_image": toy_overlap["range_image"], "camera_image": {"height": IMAGE[0], "width": IMAGE[1]},
+        "overlap": o})
+    dataset = build_dataset(config, "train", "fusion")
+    seen = 0
+    for i in range(len(dataset)):
+        sample = dataset[i]
+        in_view = sample["point_in_fov"].numpy()
+        rows, cols = sample["proj_y"].numpy()[in_view], sample["proj_x"].numpy()[in_view]
+        seen += int(in_view.sum())
+        assert ((rows >= o["top"]) & (rows < o["top"] + o["height"])).all()
+        assert ((cols >= o["left"]) & (cols < o["left"] + o["width"])).all()
+        # and the crop holds no more than a couple of columns the camera never sees on either side
+        assert cols.min() - o["left"] <= 3 and o["left"] + o["width"] - 1 - cols.max() <= 3
+    assert seen > 100
 
 
 def test_synth_refuses_stale_frames(pandaset_root, tmp_path) -> None:
