@@ -22,7 +22,7 @@ class RangeImageConfig(Section):
     uniform RangeNet++ pitch (rows then follow the table; the fov only bounds the uniform pitch);
     ``height`` must be the table's lasers or a whole fraction of them. ``forward_axis``: the sensor
     axis at yaw 0 (the centre column), default the data set's own (PandaSet ``-y``, the others
-    ``+x``; docs/training.md, "Range-view convention").
+    ``+x``; docs/pandaset.md, "Range-view convention").
     """
 
     height: int = Field(64, ge=1)

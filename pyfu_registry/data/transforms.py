@@ -1,8 +1,8 @@
 """Augmentations that keep lidar, camera and projection mapping consistent, and camera-pretraining ones.
 
 **Horizontal flip (fusion).** Flipping mirrors the scene left-right: range-view columns reverse
-(``c -> W - 1 - c``, which is where a point with ``y -> -y`` projects) and the ``y`` channel is
-negated; the camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
+(``c -> W - 1 - c``, which is where a point with ``y -> -y`` projects for an x-forward sensor)
+and the lateral channel is negated (``y``; ``x`` for PandaSet's Pandar64, forward on -y); the camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
 The data sets flip *before* building the projection mapping (:func:`flip_projection`,
 :func:`flip_camera`), so the mapping is rebuilt over the fixed overlap crop from the flipped point
 positions and stays exact for any crop: every range pixel still samples the camera pixel that
