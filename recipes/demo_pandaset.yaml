@@ -15,11 +15,12 @@ description: Small PyFu (PFB + PFH, BRB+BB) on synthetic scenes in the PandaSet 
 data:
   dataset: pandaset
   root: data/pandaset_synth
-  # Pandar64 geometry (+15 ... -25 deg) at half the beams and 0.5 deg columns.
-  range_image: {height: 32, width: 720, fov_up_deg: 15.0, fov_down_deg: -25.0}
+  # Pandar64 geometry at half the lasers (every second one: --beams 32) and 0.5 deg columns, one
+  # range-view row per laser (beam_table), yaw 0 on the Pandar64's forward -y (docs/pandaset.md).
+  range_image: {height: 32, width: 720, fov_up_deg: 15.0, fov_down_deg: -25.0, beam_table: pandar64}
   camera_image: {height: 144, width: 256}     # PandaSet's front camera at 1/7.5 of 1080 x 1920
   # From `pyfu data overlap --dataset data/pandaset_synth --sequences 001,002 --centred`.
-  overlap: {top: 2, left: 308, height: 26, width: 104}
+  overlap: {top: 1, left: 305, height: 30, width: 110}
   train_sequences: ["001"]
   valid_sequences: ["002"]
 model:

@@ -247,6 +247,26 @@ def test_front_camera_points_fall_inside_the_computed_crop(pandaset_root, toy_ov
     assert seen > 100
 
 
+def test_paper_recipes_take_the_computed_crop(tmp_path) -> None:
+    """``recipes/paper/pandaset_base.yaml`` holds what `pyfu data overlap` computes in its geometry
+    (64 x 1800, one row per laser, yaw 0 on -y) with the command its comment gives."""
+    import contextlib
+    import io
+
+    root = tmp_path / "ps"
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--sequences", "001", "--scans", "2",
+                 "--image-size", "108x192"]) == 0
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert main(["data", "overlap", "--dataset", str(root), "--sequences", "001", "--centred", "--json"]) == 0
+    computed = json.loads(out.getvalue())
+    data = load_recipe(REPO / "recipes" / "paper" / "pandaset_base.yaml").data
+    assert computed["overlap"] == data.overlap.model_dump()
+    ri = data.range_image
+    assert computed["range_image"] == {"height": ri.height, "width": ri.width, "fov_up_deg": ri.fov_up_deg,
+                                       "fov_down_deg": ri.fov_down_deg, "beam_table": ri.beam_table}
+
+
 def test_synth_refuses_stale_frames(pandaset_root, tmp_path) -> None:
     root = tmp_path / "ps"
     args = ["--sequences", "1", "--beams", "4", "--columns", "16", "--image-size", "9x16"]

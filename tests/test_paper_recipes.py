@@ -103,7 +103,9 @@ def test_pandaset_geometry_and_stages() -> None:
     assert data.dataset == "pandaset" and recipe.model.num_classes == 15
     assert (data.range_image.height, data.range_image.fov_up_deg, data.range_image.fov_down_deg) == (64, 15.0, -25.0)
     crop = data.overlap.crop()
-    assert (crop.height, crop.width) == (61, 266) and crop.fits((data.range_image.height, data.range_image.width))
+    # The paper's 61 x 266: 61 Pandar64 lasers, 262 columns of camera widened to be centred (docs/pandaset.md).
+    assert (crop.top, crop.height, crop.width) == (1, 61, 276) and 2 * crop.left + crop.width == data.range_image.width
+    assert data.range_image.beam_table == "pandar64" and data.range_image.forward_axis is None
     assert len(data.train_sequences) == 65 and len(data.valid_sequences) == 11
     assert not set(data.train_sequences) & set(data.valid_sequences)
     lidar = _stages("pandaset_lidar_only")["lidar"]

@@ -1,8 +1,10 @@
 """Lidar backbone ``small_rv``: a small range-view encoder-decoder for CPU demos and tests.
 
-Same layout as the paper's lidar backbone (horizontal-only downsampling in the first two
-stages, taps at strides (2,8), (4,16), (8,32), two-way FPN, semantic head with one DPC),
-with plain conv stages instead of EfficientNet-B1.
+Built like the paper's lidar backbone ``efficientps_rv`` (horizontal-only downsampling first,
+three taps, two-way FPN, semantic head with one DPC), with five plain conv stages instead of
+EfficientNet-B1. Its ``taps`` (2, 3, 4) index its own stages, at strides (2,8), (4,16), (8,32):
+one level deeper than ``efficientps_rv``'s EfficientNet stages 3, 4, 6 at (1,4), (2,8), (4,16)
+(docs/architecture.md, "Stage numbers"), which keeps the CPU demo small.
 """
 
 from __future__ import annotations

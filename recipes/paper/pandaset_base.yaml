@@ -12,18 +12,23 @@ description: PyFu on PandaSet (PFB + PFH, BRB+BB fusion, EfficientPS camera back
 data:
   dataset: pandaset
   root: data/pandaset                  # NNN/{lidar,camera/front_camera,annotations/semseg}
-  # Pandar64: 64 channels, +15 / -25 deg; 0.2 deg horizontal resolution at 10 Hz -> 1800 columns.
-  range_image: {height: 64, width: 1800, fov_up_deg: 15.0, fov_down_deg: -25.0}
+  # Pandar64: 64 lasers, +14.87 ... -24.91 deg, unevenly spaced; 0.2 deg horizontal resolution at
+  # 10 Hz -> 1800 columns. One range-view row per laser (beam_table: the dev kit's Pandar64 table;
+  # the uniform RangeNet++ pitch puts the 64 lasers in 29 rows and loses 54 % of the points to
+  # shared pixels on the synthetic set, one row per laser none: docs/pandaset.md). Yaw 0 is the
+  # Pandar64's forward axis -y (the dev kit's calibration: docs/pandaset.md).
+  range_image: {height: 64, width: 1800, fov_up_deg: 15.0, fov_down_deg: -25.0, beam_table: pandar64}
   camera_image: {height: 1080, width: 1920}   # front camera, original resolution
-  # Overlap field of view (paper: 61 x 266 range-view pixels), located with `pyfu data overlap`
-  # on the PandaSet layout (front camera, Pandar64 points in the sensor frame, x forward):
+  # Overlap field of view (paper: 61 x 266 range-view pixels), computed by `pyfu data overlap`
+  # from the poses and intrinsics (front camera as the dev kit's static calibration places it):
   #   pyfu data synth --layout pandaset --out data/pandaset_synth --sequences 001 --scans 3 --image-size 108x192
   #   pyfu data overlap --dataset data/pandaset_synth --sequences 001 --centred
-  # prints {top: 4, left: 769, height: 51, width: 262} (the synthetic street's points; run it on
-  # real PandaSet sequences the same way). The paper's 61 x 266 window holding it, centred the
-  # same way: left = (1800 - 266) // 2 = 767; rows 1..61 hold rows 4..54 and leave out the
-  # bottom rows, which look at the ground below the camera's view.
-  overlap: {top: 1, left: 767, height: 61, width: 266}
+  # prints {top: 1, left: 762, height: 61, width: 276}, taken here: rows 1..61 are the 61 lasers
+  # the camera sees (the paper's 61 rows), the camera's 52.4 deg are 262 columns from column 776
+  # (its axis is 1.6 deg right of yaw 0), widened to 276 to be centred on yaw 0 for the flip. The
+  # paper's 61 x 266 is thus our 61 x 262 (+ 14 columns of centring). On real PandaSet run the
+  # same command on the training sequences; it refuses data whose camera is not near yaw 0.
+  overlap: {top: 1, left: 762, height: 61, width: 276}
   # Split: the paper follows duerr2021lidarbased, which does not publish its sequences. Ours: the
   # 76 sequences with semantic annotations, in id order; the last 11 (115-158) validate, the
   # other 65 train. (Frames are the 80 per sequence; Pandar64 points only.)
