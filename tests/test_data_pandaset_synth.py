@@ -254,8 +254,8 @@ def test_paper_recipes_take_the_computed_crop(tmp_path) -> None:
     import io
 
     root = tmp_path / "ps"
-    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--sequences", "001", "--scans", "2",
-                 "--image-size", "108x192"]) == 0
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--sequences", "001", "--scans", "1",
+                 "--image-size", "54x96"]) == 0
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         assert main(["data", "overlap", "--dataset", str(root), "--sequences", "001", "--centred", "--json"]) == 0
