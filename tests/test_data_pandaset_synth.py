@@ -247,6 +247,29 @@ def test_front_camera_points_fall_inside_the_computed_crop(pandaset_root, toy_ov
     assert seen > 100
 
 
+def test_flip_negates_the_pandar64s_lateral_axis(pandaset_root, toy_overlap) -> None:
+    """The fusion flip of a PandaSet sample mirrors across the forward axis -y: x is negated, y
+    kept; flipping the built sample (forward -y) gives the data set's flipped sample."""
+    import torch
+
+    from pyfu_registry.data.config import DataConfig
+    from pyfu_registry.data.datasets import build_dataset
+    from pyfu_registry.data.transforms import flip_fusion_sample
+
+    config = DataConfig.model_validate({
+        "dataset": "pandaset", "root": str(pandaset_root), "train_sequences": ["001"], "valid_sequences": ["002"],
+        "range_image": toy_overlap["range_image"], "camera_image": {"height": IMAGE[0], "width": IMAGE[1]},
+        "overlap": toy_overlap["overlap"]})
+    plain_set = build_dataset(config, "train", "fusion")
+    plain, flipped = plain_set[1], build_dataset(config, "train", "fusion", {"flip": 1.0})[1]
+    again = flip_fusion_sample(plain, config.overlap.crop(), COLUMNS, plain_set.means, plain_set.stds, forward="-y")
+    for key in ("range_labels", "camera_image", "mapping"):
+        torch.testing.assert_close(again[key], flipped[key], atol=2e-4, rtol=0)
+    torch.testing.assert_close(again["range_image"], flipped["range_image"], atol=1e-4, rtol=1e-4)
+    wrong_axis = flip_fusion_sample(plain, config.overlap.crop(), COLUMNS, plain_set.means, plain_set.stds)
+    assert not torch.allclose(wrong_axis["range_image"], flipped["range_image"], atol=1e-3)
+
+
 def test_paper_recipes_take_the_computed_crop(tmp_path) -> None:
     """``recipes/paper/pandaset_base.yaml`` holds what `pyfu data overlap` computes in its geometry
     (64 x 1800, one row per laser, yaw 0 on -y) with the command its comment gives."""

@@ -2,7 +2,8 @@
 
 **Horizontal flip (fusion).** Flipping mirrors the scene left-right: range-view columns reverse
 (``c -> W - 1 - c``, which is where a point with ``y -> -y`` projects for an x-forward sensor)
-and the lateral channel is negated (``y``; ``x`` for PandaSet's Pandar64, forward on -y); the camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
+and the lateral channel is negated (``y``; ``x`` for PandaSet's Pandar64, forward on -y); the
+camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
 The data sets flip *before* building the projection mapping (:func:`flip_projection`,
 :func:`flip_camera`), so the mapping is rebuilt over the fixed overlap crop from the flipped point
 positions and stays exact for any crop: every range pixel still samples the camera pixel that
@@ -44,7 +45,7 @@ PAD_COLOUR = tuple(int(round(m * 255)) for m in IMAGENET_MEAN)
 
 def flip_projection(proj: SphericalProjection, forward: str = "+x") -> SphericalProjection:
     """The projection of the left-right mirrored scan: columns reversed, the lateral coordinate
-    negated (``y`` for an x-forward sensor, ``x`` for PandaSet's y-forward Pandar64)."""
+    negated (``y`` for an x-forward sensor, ``x`` for PandaSet's Pandar64, forward on -y)."""
     width = proj.width
     images = proj.images[:, :, ::-1].copy()
     channel = 1 + lateral_axis(forward)  # images: range, x, y, z, remission
@@ -84,17 +85,19 @@ def check_centred(crop: Crop, range_width: int) -> None:
 
 
 def flip_fusion_sample(sample: dict, crop: Crop, range_width: int,
-                       means: Sequence[float], stds: Sequence[float]) -> dict:
+                       means: Sequence[float], stds: Sequence[float], forward: str = "+x") -> dict:
     """Flip one built sample (the per-sample dict of docs/architecture.md) left-right.
 
-    The normalised ``y`` channel is mirrored as ``y_n -> -y_n - 2 mean_y / std_y`` on non-empty
-    pixels (those with a point: ``range_image`` not all zero). Needs a centred ``crop``.
+    The normalised lateral channel (``y``; ``x`` when ``forward`` is on the y axis) is mirrored as
+    ``y_n -> -y_n - 2 mean_y / std_y`` on non-empty pixels (those with a point: ``range_image``
+    not all zero). Needs a centred ``crop``.
     """
     check_centred(crop, range_width)
     out = dict(sample)
     rv = sample["range_image"].flip(-1).clone()
     filled = rv.abs().sum(0) > 0
-    rv[2] = torch.where(filled, -rv[2] - 2.0 * float(means[2]) / float(stds[2]), rv[2])
+    c = 1 + lateral_axis(forward)  # channels: range, x, y, z, remission
+    rv[c] = torch.where(filled, -rv[c] - 2.0 * float(means[c]) / float(stds[c]), rv[c])
     out["range_image"] = rv
     out["range_labels"] = sample["range_labels"].flip(-1)
     if "proj_x" in sample:
