@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -223,3 +224,26 @@ def test_cli_refuses_a_zero_quaternion_with_exit_2(tmp_path, capsys):
                  "--width", "180"]) == 2
     err = capsys.readouterr().err
     assert f"{path}: frame 1.heading" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("bad, shown", [("road", "'road'"), (float("nan"), "nan"), (7.5, "7.5")])
+def test_class_column_that_is_not_ids_refused(tmp_path, bad, shown):
+    seq = write_fixture(tmp_path)
+    path = seq / "annotations" / "semseg" / "00.pkl.gz"
+    semseg = pd.read_pickle(path, compression="gzip")
+    semseg["class"] = semseg["class"].astype(object)
+    semseg.loc[3, "class"] = bad
+    semseg.to_pickle(path, compression="gzip")
+    with pytest.raises(DataError, match=f"semseg/00.pkl.gz: class {re.escape(shown)} is not a class id"):
+        pandaset.load_frame(seq, 0)
+
+
+def test_class_ids_written_as_strings_read(tmp_path):
+    """The dev kit documents the class column as numbers in string format: read them as ids."""
+    seq = write_fixture(tmp_path)
+    path = seq / "annotations" / "semseg" / "00.pkl.gz"
+    semseg = pd.read_pickle(path, compression="gzip")
+    expected = semseg["class"].to_numpy()[:300]
+    semseg["class"] = semseg["class"].astype(str)
+    semseg.to_pickle(path, compression="gzip")
+    assert pandaset.load_frame(seq, 0, camera=None).raw_labels.tolist() == expected.tolist()

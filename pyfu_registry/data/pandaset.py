@@ -151,6 +151,27 @@ def read_intrinsics(path: Path) -> dict[str, float]:
     return check_intrinsics(_read_json(path), str(path))
 
 
+def _class_ids(values: np.ndarray, path: Path) -> np.ndarray:
+    """The ``class`` column as int64 ids (the dev kit documents numbers, possibly as strings)."""
+    try:
+        as_float = values.astype(np.float64)
+    except (TypeError, ValueError):
+        bad = next(v for v in values if not _is_number(v))
+        raise DataError(f"{path}: class {bad!r} is not a class id") from None
+    wrong = ~np.isfinite(as_float) | (as_float != np.round(as_float))
+    if wrong.any():
+        raise DataError(f"{path}: class {values[np.flatnonzero(wrong)[0]]!r} is not a class id")
+    return as_float.astype(np.int64)
+
+
+def _is_number(value: Any) -> bool:
+    try:
+        float(value)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "front_camera",
                labels: bool = True) -> PandaSetFrame:
     """Read one frame: Pandar64 points in the sensor frame, their class ids, the camera image and
@@ -173,7 +194,7 @@ def load_frame(sequence_dir: str | Path, frame: int, *, camera: str | None = "fr
             raise DataError(f"{files['semseg']}: missing column 'class'")
         if len(semseg) != len(lidar):
             raise DataError(f"{files['semseg']}: {len(semseg)} labels for a sweep of {len(lidar)} points")
-        raw = semseg["class"].to_numpy().astype(np.int64)[keep]
+        raw = _class_ids(semseg["class"].to_numpy(), files["semseg"])[keep]
     image = uv = in_view = axis = None
     if camera is not None:
         image = read_rgb(files["image"])
