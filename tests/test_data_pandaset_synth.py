@@ -290,6 +290,21 @@ def test_paper_recipes_take_the_computed_crop(tmp_path) -> None:
                                        "fov_down_deg": ri.fov_down_deg, "beam_table": ri.beam_table}
 
 
+def test_overlap_refuses_a_forward_axis_the_poses_contradict(pandaset_root, capsys) -> None:
+    """Assume x forward on PandaSet data and the measured camera axis (from the poses) says no:
+    exit 2, naming the axis to use, instead of a crop 90° away from the camera."""
+    assert main(["data", "overlap", "--dataset", str(pandaset_root), "--sequences", "001", "--forward-axis", "+x"]) == 2
+    err = capsys.readouterr().err
+    assert "+91.57° from yaw 0" in err and "--forward-axis -y" in err and "Traceback" not in err
+
+
+def test_synth_refuses_a_beam_count_the_pandar64_table_cannot_thin_to(tmp_path, capsys) -> None:
+    root = tmp_path / "ps"
+    assert main(["data", "synth", "--layout", "pandaset", "--out", str(root), "--scans", "1", "--beams", "48"]) == 2
+    assert "--beams 48: the Pandar64 fires 64 lasers" in capsys.readouterr().err
+    assert not (root / "001").exists()
+
+
 def test_synth_refuses_stale_frames(pandaset_root, tmp_path) -> None:
     root = tmp_path / "ps"
     args = ["--sequences", "1", "--beams", "4", "--columns", "16", "--image-size", "9x16"]
