@@ -1,8 +1,9 @@
 """Augmentations that keep lidar, camera and projection mapping consistent, and camera-pretraining ones.
 
 **Horizontal flip (fusion).** Flipping mirrors the scene left-right: range-view columns reverse
-(``c -> W - 1 - c``, which is where a point with ``y -> -y`` projects) and the ``y`` channel is
-negated; the camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
+(``c -> W - 1 - c``, which is where a point with ``y -> -y`` projects for an x-forward sensor)
+and the lateral channel is negated (``y``; ``x`` for PandaSet's Pandar64, forward on -y); the
+camera image flips and every point's continuous pixel column becomes ``u -> W_img - u``.
 The data sets flip *before* building the projection mapping (:func:`flip_projection`,
 :func:`flip_camera`), so the mapping is rebuilt over the fixed overlap crop from the flipped point
 positions and stays exact for any crop: every range pixel still samples the camera pixel that
@@ -29,7 +30,7 @@ import cv2
 import numpy as np
 import torch
 
-from ..geometry.spherical import SphericalProjection
+from ..geometry.spherical import SphericalProjection, lateral_axis
 from ..specs import Crop
 from . import _io  # noqa: F401 - OpenCV single-threaded (see _io), also when transforms are used alone
 
@@ -42,11 +43,13 @@ PAD_COLOUR = tuple(int(round(m * 255)) for m in IMAGENET_MEAN)
 
 # ---------------------------------------------------------------- fusion (point level, any crop)
 
-def flip_projection(proj: SphericalProjection) -> SphericalProjection:
-    """The projection of the left-right mirrored scan: columns reversed, ``y`` negated."""
+def flip_projection(proj: SphericalProjection, forward: str = "+x") -> SphericalProjection:
+    """The projection of the left-right mirrored scan: columns reversed, the lateral coordinate
+    negated (``y`` for an x-forward sensor, ``x`` for PandaSet's Pandar64, forward on -y)."""
     width = proj.width
     images = proj.images[:, :, ::-1].copy()
-    np.negative(images[2], out=images[2], where=proj.mask[:, ::-1])
+    channel = 1 + lateral_axis(forward)  # images: range, x, y, z, remission
+    np.negative(images[channel], out=images[channel], where=proj.mask[:, ::-1])
     return replace(
         proj,
         proj_x=(width - 1 - proj.proj_x).astype(np.int64),
@@ -82,17 +85,19 @@ def check_centred(crop: Crop, range_width: int) -> None:
 
 
 def flip_fusion_sample(sample: dict, crop: Crop, range_width: int,
-                       means: Sequence[float], stds: Sequence[float]) -> dict:
+                       means: Sequence[float], stds: Sequence[float], forward: str = "+x") -> dict:
     """Flip one built sample (the per-sample dict of docs/architecture.md) left-right.
 
-    The normalised ``y`` channel is mirrored as ``y_n -> -y_n - 2 mean_y / std_y`` on non-empty
-    pixels (those with a point: ``range_image`` not all zero). Needs a centred ``crop``.
+    The normalised lateral channel (``y``; ``x`` when ``forward`` is on the y axis) is mirrored as
+    ``y_n -> -y_n - 2 mean_y / std_y`` on non-empty pixels (those with a point: ``range_image``
+    not all zero). Needs a centred ``crop``.
     """
     check_centred(crop, range_width)
     out = dict(sample)
     rv = sample["range_image"].flip(-1).clone()
     filled = rv.abs().sum(0) > 0
-    rv[2] = torch.where(filled, -rv[2] - 2.0 * float(means[2]) / float(stds[2]), rv[2])
+    c = 1 + lateral_axis(forward)  # channels: range, x, y, z, remission
+    rv[c] = torch.where(filled, -rv[c] - 2.0 * float(means[c]) / float(stds[c]), rv[c])
     out["range_image"] = rv
     out["range_labels"] = sample["range_labels"].flip(-1)
     if "proj_x" in sample:
