@@ -27,6 +27,7 @@ import torch
 from pydantic import BaseModel, ConfigDict
 from torch import nn
 
+from .kinds import KINDS
 from .specs import BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, HeadInput, HeadSpec
 
 #: Version of the plugin API this core implements; plugins declare the one they target.
@@ -36,7 +37,6 @@ PLUGIN_API_VERSION = 1
 #: The entry-point forms a plugin of :data:`PLUGIN_API_VERSION` may use.
 ENTRY_POINT_FORMS = ("module with the pyfu_plugins hook", "plugin class (pkg.module:Class)")
 
-KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
 
 
 class PluginParams(BaseModel):

@@ -29,9 +29,9 @@ import pluggy
 from . import hookspecs
 from .errors import PluginError
 from .interfaces import KIND_BASES, KINDS, PLUGIN_API_VERSION, Plugin, PluginParams
+from .kinds import DISABLE_ENV
 
 ENTRY_POINT_GROUP = "pyfu.plugins"
-DISABLE_ENV = "PYFU_DISABLE_PLUGINS"
 #: The project's own distribution: its plugins keep their bare names when another distribution
 #: registers the same ``(kind, name)``, so shipped recipes stay valid whatever else is installed.
 PROJECT_DISTRIBUTION = "pyfu-registry"

@@ -102,3 +102,19 @@ def test_recipe_schema_narrows_plugin_references(capsys):
     assert {"pyramid_fusion", "lidar_semantic"} <= names
     pfh = next(v for v in heads if "pyramid_fusion" in v["properties"]["name"]["enum"])
     assert "late_fusion" in pfh["properties"]["params"]["properties"]
+
+
+def test_plugins_show_prints_the_name_note_only_when_there_is_one(capsys):
+    code, out, _ = run(capsys, "plugins", "show", "irb")
+    assert code == 0 and "qualified_name:" in out
+    assert "name_note" not in out  # no empty `name_note:` line for a name nothing else uses
+
+
+def test_plugins_new_suggests_the_environments_own_pip(capsys, tmp_path):
+    import sys
+
+    code, out, _ = run(capsys, "plugins", "new", "head", "foo_head", "--out", str(tmp_path / "pkg"))
+    assert code == 0
+    line = next(l for l in out.splitlines() if l.startswith("next:"))
+    assert f"{Path(sys.prefix).name}/bin/pip install -e" in line or f"{sys.prefix}/bin/pip install -e" in line
+    assert "check-plugin foo_head" in line and "activate" in out

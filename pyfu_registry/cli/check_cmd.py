@@ -10,8 +10,7 @@ import argparse
 import json
 
 from ..errors import PluginError
-from ..interfaces import KINDS
-from ..registry import get_registry
+from ..kinds import KINDS
 from ._common import print_json
 
 EXIT_FAILED = 1
@@ -34,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..conformance import run_checks  # here, not at start-up of every command
+    from ..conformance import run_checks  # here, not at start-up of every command (nor torch)
+    from ..registry import get_registry
 
     info = get_registry().lookup(args.name, args.kind)
     params = None

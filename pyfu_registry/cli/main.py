@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from ..errors import PyfuError
+from ..kinds import DISABLE_ENV
 
 #: Command-group modules under ``pyfu_registry.cli``; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -40,14 +41,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="PyFu registry: plugins, recipes, validation, training and evaluation "
         "of Pyramid Fusion Networks for camera+lidar 3D semantic segmentation.",
     )
-    parser.add_argument(
-        "--disable-plugin", action="append", default=[], metavar="NAME",
-        help="disable a plugin by name or dist:name (repeatable; also PYFU_DISABLE_PLUGINS)",
-    )
+    parser.add_argument("--disable-plugin", action="append", default=[], metavar="NAME", help=DISABLE_HELP)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for module_name in COMMAND_MODULES:
         importlib.import_module(f"{__package__}.{module_name}").register(subparsers)
+    for command in _commands(parser):
+        # Also after the subcommand (`pyfu plugins list --disable-plugin X`); its own dest, so that the
+        # subcommand's default cannot overwrite names given before it.
+        command.add_argument("--disable-plugin", dest="disable_plugin_after", action="append",
+                             default=argparse.SUPPRESS, metavar="NAME", help=DISABLE_HELP)
     return parser
+
+
+DISABLE_HELP = "disable a plugin by name or dist:name (repeatable; also PYFU_DISABLE_PLUGINS)"
+
+
+def _commands(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    """The parsers that run a command (the leaves of the sub-command tree)."""
+    groups = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]  # noqa: SLF001
+    if not groups:
+        return [parser]
+    return [leaf for group in groups for sub in dict.fromkeys(group.choices.values()) for leaf in _commands(sub)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -57,9 +71,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return EXIT_BAD_INPUT
-    if args.disable_plugin:
-        current = [n for n in os.environ.get("PYFU_DISABLE_PLUGINS", "").split(",") if n]
-        os.environ["PYFU_DISABLE_PLUGINS"] = ",".join(current + args.disable_plugin)
+    disabled = [*args.disable_plugin, *getattr(args, "disable_plugin_after", [])]
+    if disabled:
+        current = [n for n in os.environ.get(DISABLE_ENV, "").split(",") if n]
+        os.environ[DISABLE_ENV] = ",".join(current + disabled)
     try:
         return int(args.func(args) or 0)
     except PyfuError as error:

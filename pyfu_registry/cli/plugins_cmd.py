@@ -4,12 +4,19 @@ and the skeleton of a new plugin package."""
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from ..interfaces import KINDS
-from ..registry import DISABLE_ENV, PluginInfo, get_registry
+from ..kinds import DISABLE_ENV, KINDS
 from ._common import format_table, print_json
+
+if TYPE_CHECKING:
+    from ..registry import PluginInfo
+
+# The registry (and with it torch) is imported by the commands that use it: `--help` and argument
+# errors finish without torch.
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -45,6 +52,8 @@ def _describe(info: PluginInfo, note: str = "") -> dict:
 
 
 def _list(args: argparse.Namespace) -> int:
+    from ..registry import get_registry
+
     registry = get_registry()
     infos = registry.all(args.kind)
     counts = {"broken": len(registry.broken), "conflicting": len(registry.conflicts()),
@@ -91,12 +100,17 @@ def parameter_rows(info: PluginInfo) -> list[tuple[str, str, str, str, str]]:
 
 
 def _show(args: argparse.Namespace) -> int:
-    info = get_registry().lookup(args.name, args.kind)
+    from ..registry import get_registry
+
+    registry = get_registry()
+    info = registry.lookup(args.name, args.kind)
+    described = _describe(info, registry.conflict_note(info))
     if args.json:
-        print_json({**_describe(info), "params_schema": info.plugin.Params.model_json_schema()})
+        print_json({**described, "params_schema": info.plugin.Params.model_json_schema()})
         return 0
-    for key, value in _describe(info).items():
-        print(f"{key + ':':<16}{value}")
+    for key, value in described.items():
+        if key != "name_note" or value:  # the note only when the bare name is shadowed or in conflict
+            print(f"{key + ':':<16}{value}")
     rows = parameter_rows(info)
     print("\nparameters:" if rows else "\nparameters: none")
     if rows:
@@ -105,6 +119,8 @@ def _show(args: argparse.Namespace) -> int:
 
 
 def _doctor(args: argparse.Namespace) -> int:
+    from ..registry import get_registry
+
     registry = get_registry()
     conflicts = registry.conflicts()
     report = {
@@ -147,5 +163,21 @@ def _new(args: argparse.Namespace) -> int:
     out = args.out or Path("pyfu-" + args.name.replace("_", "-"))
     for path in write_skeleton(args.kind, args.name, out):
         print(f"wrote {path}")
-    print(f"next: pip install -e {out} && pyfu check-plugin {args.name}")
+    # The environment this pyfu runs in: a bare `pip` may be another Python's.
+    scripts = Path(sys.prefix) / ("Scripts" if os.name == "nt" else "bin")
+    folder = _shell_path(out)
+    print(f"next: {_shell_path(scripts / 'pip')} install -e {folder} && {_shell_path(scripts / 'pyfu')} check-plugin "
+          f"{args.name}\n      (or activate the environment first, e.g. `source {_shell_path(scripts / 'activate')}`, "
+          f"then: pip install -e {folder} && pyfu check-plugin {args.name})")
     return 0
+
+
+def _shell_path(path: Path) -> str:
+    """``path`` relative to the working directory when it lies below it (shorter to type), quoted for a shell."""
+    import shlex
+
+    try:
+        path = path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        pass
+    return shlex.quote(str(path))
