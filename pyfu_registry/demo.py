@@ -56,7 +56,6 @@ class DemoConfig:
     recipes_dir: Path | None = None
     pictures: int = 4
     resume: bool = False
-    val_every: int = 100
 
 
 def find_recipes(explicit: Path | None = None) -> Path:
@@ -75,6 +74,8 @@ def _say(message: str) -> None:
 
 def make_data(config: DemoConfig) -> Path:
     """Generate the synthetic data set under ``OUT/data`` unless an identical one is there."""
+    from tqdm import tqdm
+
     from .data.synthetic import ScannerConfig, SynthConfig, read_stats, write_dataset
 
     root = config.out / "data"
@@ -92,7 +93,10 @@ def make_data(config: DemoConfig) -> Path:
     if root.exists():
         shutil.rmtree(root)
     t0 = time.perf_counter()
-    write_dataset(root, synth, workers=2)
+    _say(f"generating the synthetic data set in {root}")
+    with tqdm(total=len(sequences) * config.scans, unit="scan", desc="data", file=sys.stderr, dynamic_ncols=True,
+              disable=not config.progress, leave=False) as bar:
+        write_dataset(root, synth, workers=2, progress=bar.update)
     _say(f"generated {len(sequences) * config.scans} scans ({config.beams}x{config.columns}, image "
          f"{config.image_hw[0]}x{config.image_hw[1]}, sequences {', '.join(sequences)}) in "
          f"{time.perf_counter() - t0:.0f} s -> {root}")
@@ -101,21 +105,20 @@ def make_data(config: DemoConfig) -> Path:
 
 def _overrides(config: DemoConfig, root: Path, run_dir: Path, recipe_stages: list[str]) -> list[str]:
     """``--set`` values that point a demo recipe at the demo's data, folder and iteration counts."""
-    values = [f"data.root={root}", f"data.train_sequences={list(config.train_sequences)}",
-              f"data.valid_sequences={list(config.valid_sequences)}", f"train.out_dir={run_dir}", f"train.precision={config.precision}",
+    # Absolute paths: the recipe written next to the outputs (``OUT/recipes/``) works from any folder.
+    values = [f"data.root={root.resolve()}", f"data.train_sequences={list(config.train_sequences)}",
+              f"data.valid_sequences={list(config.valid_sequences)}", f"train.out_dir={run_dir.resolve()}", f"train.precision={config.precision}",
               f"train.progress={'true' if config.progress else 'false'}", "train.log_every=10"]
     for index, name in enumerate(recipe_stages):
         if name in config.iterations:
             values.append(f"train.stages[{index}].iterations={config.iterations[name]}")
-            if config.iterations[name] >= 2 * config.val_every:
-                values.append(f"train.stages[{index}].val_every={config.val_every}")
         values.append(f"train.stages[{index}].batch_size={config.batch_size}")
     return values
 
 
 def run_demo(config: DemoConfig) -> dict[str, Any]:
     """Run the whole demo; returns (and writes to ``OUT/results.json``) the comparison."""
-    from .demo_pictures import write_comparisons
+    from .pictures import write_comparisons
     from .evaluate import evaluate
     from .predict import predict
     from .recipe import load_recipe
@@ -134,6 +137,7 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
     base_dir = config.out / "runs" / "pyfu"
     variants = ["pyfu"] + [v for v in config.variants if v != "pyfu"]
     reports: dict[str, dict] = {}
+    written_recipes: dict[str, Path] = {}
     samples_per_s: dict[str, float] = {}
     for variant in variants:
         label, recipe_file = VARIANTS[variant]
@@ -145,8 +149,9 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
             stages = recipe_stages
         else:
             stages = ["fusion"]
-            overrides.append(f"train.stages[{recipe_stages.index('fusion')}].init_from={base_dir / 'camera'}")
+            overrides.append(f"train.stages[{recipe_stages.index('fusion')}].init_from={(base_dir / 'camera').resolve()}")
         recipe = load_recipe(recipes / recipe_file, overrides)
+        written_recipes[variant] = write_recipe(recipe, config.out / "recipes" / f"{variant}.yaml")
         _say(f"training {label}: stages {', '.join(stages)}")
         t0 = time.perf_counter()
         results = train(recipe, stages=stages, resume=config.resume, overwrite=not config.resume)
@@ -154,18 +159,24 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         for result in results:
             samples_per_s[f"{variant}/{result.name}"] = round(result.samples_per_s, 2)
         t0 = time.perf_counter()
-        reports[variant] = evaluate(recipe, str(run_dir / "fusion"))
+        _say(f"evaluating {label} on the validation street(s) {', '.join(config.valid_sequences)}")
+        reports[variant] = evaluate(recipe, str(run_dir / "fusion"), progress=config.progress)
         timings[f"eval {variant}"] = time.perf_counter() - t0
         if variant == "pyfu":
             t0 = time.perf_counter()
             # As many training scans as the validation split has: enough to see over- or underfitting.
             batches = -(-reports["pyfu"]["scans"] // 4)
-            train_report = evaluate(recipe, str(run_dir / "fusion"), split="train", max_batches=batches)
+            _say(f"evaluating {label} on {reports['pyfu']['scans']} training scans (over- or underfitting?)")
+            train_report = evaluate(recipe, str(run_dir / "fusion"), split="train", max_batches=batches,
+                                    progress=config.progress)
             timings["eval pyfu (training scans)"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            predict(recipe, str(run_dir / "fusion"), config.out / "predictions")
+            _say(f"writing predictions to {config.out / 'predictions'}")
+            predict(recipe, str(run_dir / "fusion"), config.out / "predictions", progress=config.progress)
             if config.pictures:
-                write_comparisons(recipe, str(run_dir / "fusion"), config.out / "pictures", count=config.pictures)
+                _say(f"drawing {config.pictures} pictures of validation scans to {config.out / 'pictures'}")
+                write_comparisons(recipe, str(run_dir / "fusion"), config.out / "pictures", count=config.pictures,
+                                  progress=config.progress)
             timings["predict pyfu"] = time.perf_counter() - t0
 
     rows = [("lidar only (lidar backbone)", reports["pyfu"]["lidar"])]
@@ -191,10 +202,59 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
                "timings_s": {k: round(v, 1) for k, v in timings.items()}, "samples_per_s": samples_per_s,
                "iterations": config.iterations, "batch_size": config.batch_size, "precision": config.precision,
                "scans_per_sequence": config.scans, "train_sequences": list(config.train_sequences),
-               "valid_sequences": list(config.valid_sequences), "reports": reports}
+               "valid_sequences": list(config.valid_sequences),
+               "stage_validation": stage_validation(config.out / "runs" / "pyfu"),
+               "next_commands": next_commands(config, written_recipes), "reports": reports}
     (config.out / "results.json").write_text(json.dumps(summary, indent=2) + "\n")
     (config.out / "results.md").write_text(format_table(summary) + "\n")
     return summary
+
+
+def write_recipe(recipe: Any, path: Path) -> Path:
+    """The resolved recipe a demo run trained (its data, folders and iterations): what ``pyfu eval``,
+    ``predict`` and ``export`` need to work on the demo's outputs."""
+    from .data._io import write_text_atomic
+    from .recipe import dump_recipe
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, "# Written by `pyfu demo`: the recipe its run trained, with the demo's data, folders and "
+                            "iterations.\n" + dump_recipe(recipe))
+    return path
+
+
+def next_commands(config: DemoConfig, recipes: dict[str, Path]) -> list[str]:
+    """Commands that work on the demo's outputs (printed after the table; a test runs them)."""
+    out, recipe = config.out, recipes["pyfu"]
+    checkpoint = out / "runs" / "pyfu" / "fusion"
+    commands = [f"pyfu eval {_q(recipe)} --checkpoint {_q(checkpoint)}",
+                f"pyfu predict {_q(recipe)} --checkpoint {_q(checkpoint)} --out {_q(out / 'predict')} --pictures",
+                f"pyfu eval-labels --dataset {_q(out / 'data')} --predictions {_q(out / 'predictions')} "
+                f"--sequences {','.join(config.valid_sequences)} --fov",
+                f"pyfu export {_q(recipe)} --checkpoint {_q(checkpoint)} --out {_q(out / 'pyfu.onnx')}"]
+    for variant, path in recipes.items():
+        if variant != "pyfu":
+            commands.append(f"pyfu eval {_q(path)} --checkpoint {_q(out / 'runs' / variant / 'fusion')}")
+    return commands
+
+
+def _q(path: Path) -> str:
+    import shlex
+
+    return shlex.quote(str(path))
+
+
+def stage_validation(run_dir: Path) -> dict[str, dict[str, float]]:
+    """Each PyFu stage's last validation mIoU per area (its own prediction; see ``pyfu train``)."""
+    from .train.metrics_log import read_metrics
+
+    found = {}
+    for stage in ("lidar", "camera", "fusion"):
+        records = read_metrics(run_dir / stage / "metrics.jsonl", "valid")
+        if records:
+            last = records[-1]
+            found[stage] = {area: part["miou"] for area, part in
+                            (last.get("areas") or {last.get("area", "area not recorded"): last}).items()}
+    return found
 
 
 def _fit(train_part: dict[str, Any], valid_part: dict[str, Any]) -> dict[str, float]:
@@ -226,6 +286,12 @@ def format_table(summary: dict[str, Any]) -> str:
                  "scans):")
     for name, fit in summary["fit"].items():
         lines.append(f"{name:30} train {100 * fit['train']:5.1f}   valid {100 * fit['valid']:5.1f}")
+    if summary.get("stage_validation"):
+        lines.append("")
+        lines.append("validation mIoU (%) of each PyFu stage's own prediction at its end (range-view or camera pixels;"
+                     " the table above counts points):")
+        for stage, areas in summary["stage_validation"].items():
+            lines.append(f"{stage:30} " + ", ".join(f"{100 * v:.1f} on the {area}" for area, v in areas.items()))
     lines.append("")
     lines.append("time (s): " + ", ".join(f"{k} {v}" for k, v in summary["timings_s"].items()))
     return "\n".join(lines)

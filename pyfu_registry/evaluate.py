@@ -19,8 +19,9 @@ from typing import Any
 
 from .errors import PyfuError
 from .inference import (LoadedModel, ScanPrediction, evaluation_loader, inference_precision, load_trained_model,
-                        point_in_crop, predict_scans, projected_range)
+                        point_in_crop, predict_scans, projected_range, scans_to_run)
 from .recipe.schema import Recipe
+from .status_lines import scan_progress
 from .train.distributed import resolve_device
 from .train.data_feed import DataSource
 from .train.engine import default_model_factory
@@ -51,8 +52,10 @@ def _report(matrix, names: list[str]) -> dict[str, Any]:
 
 def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_size: int = 4, knn: bool = True,
              max_batches: int | None = None, use_camera: bool = True, data: DataSource | None = None,
-             model_factory=default_model_factory, device: str | None = None, precision: str | None = None) -> dict[str, Any]:
-    """mIoU and per-class IoU of ``checkpoint`` on the recipe's ``split`` (see the module docstring)."""
+             model_factory=default_model_factory, device: str | None = None, precision: str | None = None,
+             progress: bool = False) -> dict[str, Any]:
+    """mIoU and per-class IoU of ``checkpoint`` on the recipe's ``split`` (see the module docstring);
+    ``progress`` shows a bar over the scans on stderr."""
     from .metrics import ConfusionMatrix
 
     data = data or DataSource.default()
@@ -68,8 +71,10 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
     cm = {key: ConfusionMatrix(k) for key in ("fused_rv", "lidar_rv", "lidar_all")}
     cm.update({f"{side}_{name}": ConfusionMatrix(k) for side in ("fused", "lidar") for name in sets})
     scans = 0
-    for scan in predict_scans(loaded, loader, crop, k, device=dev, precision=run_precision, use_camera=use_camera,
-                              knn=knn, max_batches=max_batches):
+    scans_iter = predict_scans(loaded, loader, crop, k, device=dev, precision=run_precision, use_camera=use_camera,
+                               knn=knn, max_batches=max_batches)
+    for scan in scan_progress(scans_iter, total=scans_to_run(loader, max_batches), desc=f"evaluating ({split})",
+                              enabled=progress):
         scans += 1
         labels_rv = scan.batch["range_labels"][scan.batch_index]
         window = (slice(crop.top, crop.top + crop.height), slice(crop.left, crop.left + crop.width))
@@ -105,20 +110,26 @@ def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_siz
     }
 
 
+#: Column headings of the report: what each figure counts, and where.
+AREA_COLUMNS = ("range-view pixels, overlap crop", "points (kNN), overlap crop", "points (kNN), camera FoV")
+
+
 def format_report(report: dict[str, Any]) -> str:
-    """Human-readable summary with a per-class table."""
+    """Human-readable summary with a per-class table; every mIoU names the area it counts."""
     lines = [f"recipe {report['recipe']}  checkpoint {report['checkpoint']}  ({report['scans']} scans, {report['split']})",
-             f"overlap crop {report['crop']}"]
+             f"overlap crop of the range view {report['crop']} (where camera and lidar overlap)"]
     parts = [("fused (PyFu)", report["fused"])] if report["fused"] else []
     parts.append(("lidar fallback", report["lidar"]))
     rows = [(name, part["range_view"], part["points"], part["points_camera_fov"]) for name, part in parts]
-    lines.append(f"{'':16} {'mIoU range view':>16} {'mIoU points (kNN, overlap)':>27} {'(camera FoV)':>13}")
+    widths = [len(c) + 2 for c in AREA_COLUMNS]
+    lines.append(f"{'mIoU (%)':16}" + "".join(f"{c:>{w}}" for c, w in zip(AREA_COLUMNS, widths)))
     for name, rv, pt, fov in rows:
-        lines.append(f"{name:16} {100 * rv['miou']:16.1f} {100 * pt['miou']:27.1f} {100 * fov['miou']:13.1f}")
-    lines.append(f"{'lidar all points':16} {'':16} {100 * report['lidar']['all_points']['miou']:27.1f}")
+        lines.append(f"{name:16}" + "".join(f"{100 * part['miou']:{w}.1f}" for part, w in zip((rv, pt, fov), widths)))
+    lines.append(f"{'lidar fallback':16}{'':{widths[0]}}{'':{widths[1]}}{'':{widths[2]}}"
+                 f"  {100 * report['lidar']['all_points']['miou']:.1f} on all points (kNN) of the scan")
     lines.append("")
     header = f"{'class':16}" + "".join(f"{row[0]:>16}" for row in rows)
-    lines.append(header + "   (IoU %, points of the overlap: crop and camera)")
+    lines.append(header + "   (IoU %, points (kNN) of the overlap crop in the camera FoV)")
     for cls in rows[0][2]["per_class"]:
         lines.append(f"{cls:16}" + "".join(f"{100 * row[2]['per_class'][cls]:16.1f}" for row in rows))
     return "\n".join(lines)

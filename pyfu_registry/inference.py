@@ -128,6 +128,12 @@ def predict_scans(loaded: LoadedModel, loader: DataLoader, crop: Crop, num_class
                                  lidar_pts, fused_pts, in_overlap, b, batch)
 
 
+def scans_to_run(loader: DataLoader, max_batches: int | None = None) -> int:
+    """How many scans a pass over ``loader`` (its first ``max_batches`` batches) yields."""
+    total = len(loader.dataset)
+    return total if max_batches is None else min(total, max_batches * (loader.batch_size or 1))
+
+
 def evaluation_loader(recipe: Recipe, split: str, purpose: str, data: DataSource, batch_size: int) -> DataLoader:
     dataset = data.build_dataset(recipe.data, split, purpose, None)
     if len(dataset) == 0:

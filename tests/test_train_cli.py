@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,7 +41,7 @@ def test_predict_writes_semantic_kitti_layout(recipe_file, tmp_path, capsys):
     path, out = recipe_file
     pred = tmp_path / "pred"
     assert main(["predict", str(path), "--checkpoint", str(out / "fusion"), "--out", str(pred), "--pictures",
-                 "--json"]) == 0
+                 "--max-pictures", "3", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     files = sorted((pred / "sequences" / "08" / "predictions").glob("*.label"))
     assert [f.name for f in files] == [f"{i:06d}.label" for i in range(6)]
@@ -52,7 +53,9 @@ def test_predict_writes_semantic_kitti_layout(recipe_file, tmp_path, capsys):
         total += semantic.size
     assert total == summary["points"] == summary["fused"] + summary["lidar_fallback"] and summary["fused"] > 0
     assert "fused" in summary["choice"]
-    assert list((pred / "pictures").glob("*_range.png")) and list((pred / "pictures").glob("*_camera.png"))
+    pictures = sorted(p.name for p in (pred / "pictures").glob("*.png"))
+    assert summary["pictures"] and [Path(p).name for p in summary["pictures"]] == pictures
+    assert pictures == ["08_000000.png", "08_000002.png", "08_000005.png"]  # spread over the split, not the first 3
     # Without the camera every point takes the lidar fallback.
     assert main(["predict", str(path), "--checkpoint", str(out / "fusion"), "--out", str(tmp_path / "nocam"),
                  "--no-camera", "--json"]) == 0

@@ -66,5 +66,9 @@ def _demo(args: argparse.Namespace) -> int:
         print(json.dumps({k: v for k, v in summary.items() if k != "reports"}, indent=2))
     else:
         print(format_table(summary))
-        print(f"pictures, curves and predictions under {args.out}")
+        print(f"\npictures and curves under {args.out / 'pictures'}, predictions under {args.out / 'predictions'}, "
+              f"the recipes the demo trained under {args.out / 'recipes'}")
+        print("next, on the demo's outputs (from this folder):")
+        for command in summary["next_commands"]:
+            print(f"  {command}")
     return 0

@@ -46,14 +46,24 @@ def _train(args: argparse.Namespace) -> int:
     if int(os.environ.get("RANK", "0")) != 0:
         return 0
     rows = [{"stage": r.name, "complete": r.complete, "skipped": r.skipped, "iterations": r.iterations,
-             "max_iterations": r.max_iterations, "valid_miou": r.valid.get("miou"),
+             "max_iterations": r.max_iterations, "valid_miou": r.valid.get("miou"), "valid_area": r.valid.get("area"),
+             "valid_miou_by_area": {a: p["miou"] for a, p in r.valid.get("areas", {}).items()},
              "samples_per_s": round(r.samples_per_s, 2), "checkpoint": str(r.checkpoint),
              "fingerprint": r.fingerprint.digest if r.fingerprint else None} for r in results]
     if args.json:
         print_json(rows)
     else:
-        print(format_table(["stage", "iterations", "valid mIoU", "samples/s", "checkpoint"], [
+        print(format_table(["stage", "iterations", "valid mIoU (%), measured on", "samples/s", "checkpoint"], [
             [r["stage"], f"{r['iterations']}/{r['max_iterations']}" + ("" if r["complete"] else " (stopped)"),
-             "-" if r["valid_miou"] is None else f"{100 * r['valid_miou']:.1f}", r["samples_per_s"], r["checkpoint"]]
-            for r in rows]))
+             _valid_cell(r), r["samples_per_s"], r["checkpoint"]] for r in rows]))
+        print("(each stage's own prediction: lidar on the full range view and on the overlap crop, camera on the "
+              "camera image, fusion on the overlap crop; `pyfu eval` measures fused and lidar on the overlap crop)")
     return 0
+
+
+def _valid_cell(row: dict) -> str:
+    """``30.2 full range view / 24.0 overlap crop``; ``-`` for a stage without validation."""
+    if row["valid_miou"] is None:
+        return "-"
+    by_area = row["valid_miou_by_area"] or {row["valid_area"] or "area not recorded": row["valid_miou"]}
+    return " / ".join(f"{100 * value:.1f} {area}" for area, value in by_area.items())

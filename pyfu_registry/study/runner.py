@@ -44,6 +44,10 @@ def slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9+._-]+", "_", name).strip("_") or "variant"
 
 
+#: Where a study run's mIoU is measured (the fused prediction, or the lidar backbone's without fusion).
+MIOU_AREA = "on points (kNN) of the overlap crop"
+
+
 @dataclass
 class StudyRunner:
     """Runs the study's missing runs into ``out`` and writes ``study.json``, ``table.md``, ``study.png``."""
@@ -74,7 +78,7 @@ class StudyRunner:
                 finished = record.finished(variant.name, seed, sha)
                 if finished is not None:
                     self.announce(f"{done}/{total} {variant.name} seed {seed}: mIoU {100 * finished.miou:.1f} "
-                                  "(finished earlier, kept)")
+                                  f"{MIOU_AREA} (finished earlier, kept)")
                     continue
                 run = self._run(variant, seed, recipe, sha)
                 record.replace(run)
@@ -82,7 +86,7 @@ class StudyRunner:
                 self.write_table(record)
                 stages = ", ".join(f"{s.name} {'reused' if s.reused else 'trained'}" for s in run.stages)
                 self.announce(f"{done}/{total} {variant.name} seed {seed}: mIoU {100 * run.miou:.1f} "
-                              f"({run.source}; {stages}) in {run.wall_s:.0f} s, study {time.perf_counter() - t_study:.0f} s")
+                              f"{MIOU_AREA} ({run.source}; {stages}) in {run.wall_s:.0f} s, study {time.perf_counter() - t_study:.0f} s")
         record.complete = True
         record.write(self.json_path)
         self.write_table(record)

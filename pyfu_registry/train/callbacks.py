@@ -80,9 +80,27 @@ class ThroughputLog(Callback):
             meter.next_window(window, count=state.iteration > 1 or window.steps > 1)
 
 
+#: Validation points a stage gets by default (``val_every`` unset): its curve needs several.
+DEFAULT_VALIDATIONS = 4
+#: ... but not more often than every this many iterations (tiny test stages validate at their end only).
+MIN_VAL_EVERY = 10
+
+
+def validation_interval(val_every: int | None, epochs: int | None, max_iterations: int) -> int | None:
+    """Iterations between validations: ``val_every`` when given; else a quarter of the stage (at
+    least :data:`MIN_VAL_EVERY`), so the stage's end gives the fourth point; None for an
+    ``epochs`` stage of 4+ epochs, which validates at each epoch's end already."""
+    if val_every:
+        return val_every
+    if epochs and epochs >= DEFAULT_VALIDATIONS:
+        return None
+    return max(MIN_VAL_EVERY, max_iterations // DEFAULT_VALIDATIONS)
+
+
 class PeriodicValidation(Callback):
-    """Validation mIoU every ``val_every`` iterations, at each epoch's end (``epochs`` stages) and
-    at the stage's end. It never touches the training RNG, so its frequency cannot change results."""
+    """Validation mIoU every ``val_every`` iterations (by default four times a stage, see
+    :func:`validation_interval`), at each epoch's end (``epochs`` stages) and at the stage's end.
+    It never touches the training RNG, so its frequency cannot change results."""
 
     def __init__(self, runner: StageRunner) -> None:
         self.runner = runner
@@ -91,7 +109,8 @@ class PeriodicValidation(Callback):
         config, it = self.runner.config, state.iteration
         if it >= state.max_iterations:
             return
-        if (config.val_every and it % config.val_every == 0) or (config.epochs and it % state.iters_per_epoch == 0):
+        every = validation_interval(config.val_every, config.epochs, state.max_iterations)
+        if (every and it % every == 0) or (config.epochs and it % state.iters_per_epoch == 0):
             self.runner.validate(state)
 
     def after_stage(self, state: StageState) -> None:
@@ -134,7 +153,8 @@ class FinalCheckpoint(Callback):
         self.runner.checkpoint(state, complete=True, extra=state.end_checks)
         meter = state.meter
         self.runner.log.write("end", iteration=state.iteration, samples_per_s=meter.samples_per_s,
-                              valid_miou=state.valid.get("miou"), frozen_s_per_step=meter.frozen_s_per_step,
+                              valid_miou=state.valid.get("miou"), valid_area=state.valid.get("area"),
+                              frozen_s_per_step=meter.frozen_s_per_step,
                               trainable_s_per_step=meter.trainable_s_per_step)
 
 

@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 from ..errors import PyfuError
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
+from ..status_lines import say_progress
 from . import callbacks as cb
 from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
@@ -45,7 +46,7 @@ from .resume import own_checkpoint
 from .schedule import PolySchedule
 from .stages import Stage, build_stage
 from .state import StageState
-from .validation import class_names, stage_num_classes, validate_stage
+from .validation import class_names, format_valid, stage_num_classes, validate_stage
 from .workers import original_errors
 
 ModelFactory = Callable[[Recipe], nn.Module]
@@ -438,13 +439,19 @@ class StageRunner:
     def validate(self, state: StageState) -> None:
         """Validation mIoU on rank 0 (when there is a validation split), then a barrier."""
         if state.valid_loader is not None:
-            matrix = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
-                                    self.ctx.device, self.config.val_batches)
-            state.valid = {"iteration": state.iteration, "miou": matrix.miou(),
-                           "per_class": matrix.per_class(state.names), "points": matrix.num_points}
+            matrices = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
+                                      self.ctx.device, self.config.val_batches, self.recipe.data.overlap.crop())
+            (area, matrix), *others = matrices.items()
+            state.valid = {"iteration": state.iteration, "miou": matrix.miou(), "area": area,
+                           "per_class": matrix.per_class(state.names), "points": matrix.num_points,
+                           "areas": {name: {"miou": m.miou(), "per_class": m.per_class(state.names),
+                                            "pixels": m.num_points} for name, m in matrices.items()}}
             self.log.write("valid", iteration=state.iteration, epoch=state.iteration / state.iters_per_epoch,
-                           miou=state.valid["miou"], per_class=state.valid["per_class"],
-                           pixels=state.valid["points"])
+                           miou=state.valid["miou"], area=area, per_class=state.valid["per_class"],
+                           pixels=state.valid["points"], areas=state.valid["areas"])
+            if self.ctx.is_main and self.recipe.train.progress:
+                say_progress(f"[{self.config.name}] iteration {state.iteration}/{state.max_iterations}: "
+                             + format_valid(state.valid))
         barrier(self.ctx)
 
     def check_ranks(self, state: StageState) -> dict[str, Any]:
