@@ -164,11 +164,13 @@ def run_demo(config: DemoConfig) -> dict[str, Any]:
         timings[f"eval {variant}"] = time.perf_counter() - t0
         if variant == "pyfu":
             t0 = time.perf_counter()
-            # As many training scans as the validation split has: enough to see over- or underfitting.
-            batches = -(-reports["pyfu"]["scans"] // 4)
-            _say(f"evaluating {label} on {reports['pyfu']['scans']} training scans (over- or underfitting?)")
-            train_report = evaluate(recipe, str(run_dir / "fusion"), split="train", max_batches=batches,
-                                    progress=config.progress)
+            # As many training scans as the validation split has (exactly: a batch size that divides
+            # the count): enough to see over- or underfitting.
+            count = reports["pyfu"]["scans"]
+            batch = max(d for d in range(1, 9) if count % d == 0)
+            _say(f"evaluating {label} on {count} training scans (over- or underfitting?)")
+            train_report = evaluate(recipe, str(run_dir / "fusion"), split="train", batch_size=batch,
+                                    max_batches=count // batch, progress=config.progress)
             timings["eval pyfu (training scans)"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             _say(f"writing predictions to {config.out / 'predictions'}")

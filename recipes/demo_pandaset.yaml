@@ -6,8 +6,8 @@
 #
 #   pyfu data synth --layout pandaset --out data/pandaset_synth --sequences 001,002 --scans 40 \
 #       --beams 32 --columns 720 --image-size 144x256
-#   pyfu train recipes/demo_pandaset.yaml
-#   pyfu eval recipes/demo_pandaset.yaml
+#   pyfu train recipes/demo_pandaset.yaml                  # stages in runs/demo_pandaset/
+#   pyfu eval recipes/demo_pandaset.yaml --checkpoint runs/demo_pandaset/fusion
 #
 # Split: sequence 001 trains, 002 validates (the synthetic set's two sequences).
 name: demo_pandaset

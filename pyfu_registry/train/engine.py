@@ -449,7 +449,7 @@ class StageRunner:
             self.log.write("valid", iteration=state.iteration, epoch=state.iteration / state.iters_per_epoch,
                            miou=state.valid["miou"], area=area, per_class=state.valid["per_class"],
                            pixels=state.valid["points"], areas=state.valid["areas"])
-            if self.ctx.is_main and self.recipe.train.progress:
+            if self.ctx.is_main:  # also without bars (train.progress): a line per validation, with its areas
                 say_progress(f"[{self.config.name}] iteration {state.iteration}/{state.max_iterations}: "
                              + format_valid(state.valid))
         barrier(self.ctx)
