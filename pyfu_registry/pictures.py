@@ -5,7 +5,6 @@ labelled, with a legend of the class colours (:mod:`.palette`: distinct colours)
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +13,7 @@ import numpy as np
 from .inference import ScanPrediction
 from .palette import colourise, picture_colours
 from .specs import Crop
+from .train.plots import save_figure
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
@@ -135,12 +135,7 @@ def scan_figure(scan: ScanPrediction, labels: Any, crop: Crop, out_path: Path, *
     fig.legend(handles=handles, loc="center left", bbox_to_anchor=(0.81, 0.5), fontsize=8, title="classes",
                frameon=False)
     fig.suptitle(title, fontsize=11)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(out_path)
-    return out_path
+    return save_figure(fig, out_path, dpi=100)
 
 
 def spread_indices(total: int, count: int) -> list[int]:
@@ -184,10 +179,3 @@ def write_comparisons(recipe: Any, checkpoint: str, out_dir: Path, *, count: int
                                    title=f"validation scan {sequence}/{frame:06d} ({position + 1} of "
                                          f"{len(full.dataset)}), recipe {recipe.name}"))
     return written
-
-
-def summary_of(paths: Sequence[Path]) -> str:
-    """``4 pictures: scan_08_000000.png ... scan_08_000044.png``."""
-    names = [p.name for p in paths]
-    return f"{len(names)} picture(s)" + (f": {names[0]} ... {names[-1]}" if len(names) > 1 else
-                                          f": {names[0]}" if names else "")

@@ -97,6 +97,8 @@ def plot_study(name: str, rows: list[Row], runs: list[RunRecord], seeds: list[in
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from ..train.plots import save_figure
+
     fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2.5, 4.2))
     xs = list(range(len(rows)))
     ax.bar(xs, [r.miou.mean for r in rows], yerr=[r.miou.std for r in rows], capsize=6, color="tab:blue",
@@ -112,8 +114,4 @@ def plot_study(name: str, rows: list[Row], runs: list[RunRecord], seeds: list[in
     low = min(min(100 * r.miou for r in runs if r.seed in seeds), min(r.miou.mean - r.miou.std for r in rows))
     ax.set_ylim(max(0.0, low - 5), None)
     fig.tight_layout()
-    tmp = out_path.with_name(f".{out_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out_path)
-    return out_path
+    return save_figure(fig, out_path, dpi=110)

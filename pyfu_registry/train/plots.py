@@ -56,10 +56,19 @@ def plot_training_curves(metrics_path: str | Path, out_path: str | Path, title: 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    return save_figure(fig, out_path, dpi=90)
+
+
+def save_figure(fig: Any, out_path: str | Path, *, dpi: int) -> Path:
+    """Write a matplotlib figure as PNG through a temporary file and a rename (never half-written), then close it."""
+    import matplotlib.pyplot as plt
+
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_path.with_name(f".{out_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
-    plt.close(fig)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+    finally:
+        plt.close(fig)
     tmp.replace(out_path)
     return out_path
