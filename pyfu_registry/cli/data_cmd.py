@@ -252,6 +252,7 @@ def run_render(args: argparse.Namespace) -> int:
     from ..geometry.calibration import load_kitti_calib
     from ..geometry.camera import project_to_image
     from ..geometry.spherical import spherical_projection
+    from ..palette import colourise  # distinct class colours, as in every picture
 
     labels_cfg = load_label_config(args.config)
     paths = frame_paths(args.dataset, args.sequence, args.frame)
@@ -269,14 +270,14 @@ def run_render(args: argparse.Namespace) -> int:
         uv, in_view = project_to_image(points[:, :3], calib.P2, calib.Tr, image.shape[:2])
         overlay = image.copy()
         pix = np.floor(uv[in_view]).astype(int)
-        overlay[pix[:, 1], pix[:, 0]] = labels_cfg.colourise(train[in_view])
+        overlay[pix[:, 1], pix[:, 0]] = colourise(labels_cfg, train[in_view])
         width = max(width, image.shape[1])
         panels.append(_panel(overlay, width, f"camera {paths.image.name} + projected points (by label)"))
         if paths.camera_label.is_file():
             cam = labels_cfg.map_labels(read_image(paths.camera_label, cv2.IMREAD_UNCHANGED))
-            panels.append(_panel(labels_cfg.colourise(cam), width, "camera labels"))
+            panels.append(_panel(colourise(labels_cfg, cam), width, "camera labels"))
     range_labels = np.where(proj.mask, train[np.maximum(proj.index_image, 0)], 0)
-    by_label = labels_cfg.colourise(range_labels)
+    by_label = colourise(labels_cfg, range_labels)
     depth = np.clip(proj.range_image / 60.0, 0, 1)
     by_range = cv2.applyColorMap((255 * (1 - depth)).astype(np.uint8), cv2.COLORMAP_TURBO)[:, :, ::-1].copy()
     by_range[~proj.mask] = 0
