@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Generates the synthetic data set (training streets 00, 01, 02; validation 08), trains lidar -> "
         "camera -> fusion (PyFu) and the late-fusion variant's fusion stage from the same backbones, evaluates, and "
         "prints a mIoU table with the fused - lidar-only gap, the per-class IoU of the classes only the camera "
-        "separates, and training vs validation mIoU; writes titled pictures with a class legend. A few minutes on CPU.")
+        "separates, and training vs validation mIoU; writes titled pictures with a class legend, the recipes it trained "
+        "(OUT/recipes/) and prints the eval / predict / export commands that work on its outputs. A few minutes on CPU.")
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: outputs/demo)")
     parser.add_argument("--scans", type=int, default=45, help="scans per sequence, four sequences (default: 45)")
     parser.add_argument("--iterations", type=_iterations, metavar="N|stage=N,...",
