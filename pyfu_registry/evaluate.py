@@ -125,8 +125,7 @@ def format_report(report: dict[str, Any]) -> str:
     lines.append(f"{'mIoU (%)':16}" + "".join(f"{c:>{w}}" for c, w in zip(AREA_COLUMNS, widths)))
     for name, rv, pt, fov in rows:
         lines.append(f"{name:16}" + "".join(f"{100 * part['miou']:{w}.1f}" for part, w in zip((rv, pt, fov), widths)))
-    lines.append(f"{'lidar fallback':16}{'':{widths[0]}}{'':{widths[1]}}{'':{widths[2]}}"
-                 f"  {100 * report['lidar']['all_points']['miou']:.1f} on all points (kNN) of the scan")
+    lines.append(f"lidar fallback on all points (kNN) of the scan: {100 * report['lidar']['all_points']['miou']:.1f}")
     lines.append("")
     header = f"{'class':16}" + "".join(f"{row[0]:>16}" for row in rows)
     lines.append(header + "   (IoU %, points (kNN) of the overlap crop in the camera FoV)")
