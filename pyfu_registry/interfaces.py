@@ -38,7 +38,6 @@ PLUGIN_API_VERSION = 1
 ENTRY_POINT_FORMS = ("module with the pyfu_plugins hook", "plugin class (pkg.module:Class)")
 
 
-
 class PluginParams(BaseModel):
     """Base of every plugin's parameter model: unknown keys are an error, values are checked."""
 

@@ -441,7 +441,7 @@ class StageRunner:
         if state.valid_loader is not None:
             matrices = validate_stage(state.stage, state.valid_loader, state.num_classes, self.precision,
                                       self.ctx.device, self.config.val_batches, self.recipe.data.overlap.crop())
-            (area, matrix), *others = matrices.items()
+            area, matrix = next(iter(matrices.items()))  # the stage's own area first
             state.valid = {"iteration": state.iteration, "miou": matrix.miou(), "area": area,
                            "per_class": matrix.per_class(state.names), "points": matrix.num_points,
                            "areas": {name: {"miou": m.miou(), "per_class": m.per_class(state.names),
