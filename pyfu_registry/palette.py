@@ -9,12 +9,21 @@ from typing import Any
 
 import numpy as np
 
-#: Two class colours closer than this (Euclidean distance in RGB, 0..441) count as alike.
-MIN_DISTANCE = 90.0
+#: Two class colours closer than this (:func:`colour_distance`, 0 .. about 765) count as alike.
+MIN_DISTANCE = 150.0
 #: Classes whose palette colour is kept first (what readers of SemanticKITTI pictures know).
 KEEP_FIRST = ("road", "car", "person", "building", "vegetation", "sidewalk", "terrain", "parking")
 #: Replacement candidates: a coarse RGB grid, tried in this order.
 CANDIDATES = np.array(list(itertools.product((0, 85, 170, 255), repeat=3)), dtype=np.float64)
+
+
+def colour_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """How different two RGB colours look: the "redmean" weighted RGB distance (green counts most,
+    red and blue by the mean red), a cheap stand-in for a perceptual distance; broadcasts."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    red = (a[..., 0] + b[..., 0]) / 2
+    d = a - b
+    return np.sqrt((2 + red / 256) * d[..., 0] ** 2 + 4 * d[..., 1] ** 2 + (2 + (255 - red) / 256) * d[..., 2] ** 2)
 
 
 def distinct_colours(colours_rgb: np.ndarray, names: tuple[str, ...], min_distance: float = MIN_DISTANCE) -> np.ndarray:
@@ -27,10 +36,10 @@ def distinct_colours(colours_rgb: np.ndarray, names: tuple[str, ...], min_distan
     kept: list[int] = []
     for index in order:
         taken = colours[kept]
-        if kept and np.linalg.norm(taken - colours[index], axis=1).min() < min_distance:
+        if kept and colour_distance(taken, colours[index]).min() < min_distance:
             pending = colours[[i for i in order if i not in kept and i != index]]
             others = np.concatenate([taken, pending]) if len(pending) else taken
-            distances = np.linalg.norm(CANDIDATES[:, None, :] - others[None, :, :], axis=2).min(axis=1)
+            distances = colour_distance(CANDIDATES[:, None, :], others[None, :, :]).min(axis=1)
             colours[index] = CANDIDATES[int(np.argmax(distances))]
         kept.append(index)
     return colours.astype(np.uint8)

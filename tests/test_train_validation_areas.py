@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import itertools
 
-import numpy as np
 import pytest
 
 from pyfu_registry.cli.train_cmd import _valid_cell
 from pyfu_registry.data.label_config import DATASET_LABEL_CONFIG, load_label_config
 from pyfu_registry.demo import DemoConfig
-from pyfu_registry.palette import MIN_DISTANCE, picture_colours
+from pyfu_registry.palette import MIN_DISTANCE, colour_distance, picture_colours
 from pyfu_registry.pictures import spread_indices
 from pyfu_registry.train.callbacks import validation_interval
 from pyfu_registry.train.metrics_log import read_metrics
@@ -92,7 +91,7 @@ def test_picture_colours_are_distinct(config):
     labels = load_label_config(config)
     colours = picture_colours(labels).astype(float)
     for i, j in itertools.combinations(range(1, labels.num_classes), 2):
-        assert np.linalg.norm(colours[i] - colours[j]) >= MIN_DISTANCE, (labels.class_names[i], labels.class_names[j])
+        assert colour_distance(colours[i], colours[j]) >= MIN_DISTANCE, (labels.class_names[i], labels.class_names[j])
     names = list(labels.class_names)
     if "road" in names:  # the classes readers know keep the dev kit's colour
         assert (colours[names.index("road")] == labels.colours_rgb[names.index("road")]).all()
@@ -102,8 +101,8 @@ def test_semantic_kitti_pairs_the_dev_kit_draws_alike_are_told_apart():
     labels = load_label_config("semantic-kitti")
     names, colours = list(labels.class_names), picture_colours(labels).astype(float)
     for a, b in (("person", "traffic-sign"), ("road", "bicyclist")):
-        dev_kit = np.linalg.norm(labels.colours_rgb[names.index(a)].astype(float) - labels.colours_rgb[names.index(b)])
-        assert dev_kit < MIN_DISTANCE <= np.linalg.norm(colours[names.index(a)] - colours[names.index(b)])
+        dev_kit = colour_distance(labels.colours_rgb[names.index(a)], labels.colours_rgb[names.index(b)])
+        assert dev_kit < MIN_DISTANCE <= colour_distance(colours[names.index(a)], colours[names.index(b)])
 
 
 def test_picture_frames_spread_over_the_sequence():
