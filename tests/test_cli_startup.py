@@ -51,13 +51,14 @@ def test_a_command_that_needs_the_registry_still_loads_it():
 
 
 def test_disable_plugin_is_accepted_after_the_subcommand_too(capsys, monkeypatch):
-    monkeypatch.delenv("PYFU_DISABLE_PLUGINS", raising=False)
+    # main() writes the names into the environment: setenv records the variable, so the teardown restores it.
+    monkeypatch.setenv("PYFU_DISABLE_PLUGINS", "")
     before = main(["--disable-plugin", "irb", "plugins", "list", "--disable-plugin", "brb_bb", "--json"])
     assert before == 0
     report = json.loads(capsys.readouterr().out)
     names = {p["name"] for p in report["plugins"]}
     assert "irb" not in names and "brb_bb" not in names and "small_rv" in names
     assert report["disabled"] == 2
-    monkeypatch.delenv("PYFU_DISABLE_PLUGINS", raising=False)
+    monkeypatch.setenv("PYFU_DISABLE_PLUGINS", "")
     assert main(["plugins", "show", "irb", "--disable-plugin", "irb"]) == 2
     assert "disabled" in capsys.readouterr().err
