@@ -31,7 +31,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Generates the synthetic data set (training streets 00, 01, 02; validation 08), trains lidar -> "
         "camera -> fusion (PyFu) and the late-fusion variant's fusion stage from the same backbones, evaluates, and "
         "prints a mIoU table with the fused - lidar-only gap, the per-class IoU of the classes only the camera "
-        "separates, and training vs validation mIoU; writes titled pictures with a class legend. A few minutes on CPU.")
+        "separates, and training vs validation mIoU; writes titled pictures with a class legend, the recipes it trained "
+        "(OUT/recipes/) and prints the eval / predict / export commands that work on its outputs. A few minutes on CPU.")
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: outputs/demo)")
     parser.add_argument("--scans", type=int, default=45, help="scans per sequence, four sequences (default: 45)")
     parser.add_argument("--iterations", type=_iterations, metavar="N|stage=N,...",
@@ -66,5 +67,9 @@ def _demo(args: argparse.Namespace) -> int:
         print(json.dumps({k: v for k, v in summary.items() if k != "reports"}, indent=2))
     else:
         print(format_table(summary))
-        print(f"pictures, curves and predictions under {args.out}")
+        print(f"\npictures and curves under {args.out / 'pictures'}, predictions under {args.out / 'predictions'}, "
+              f"the recipes the demo trained under {args.out / 'recipes'}")
+        print("next, on the demo's outputs (from this folder):")
+        for command in summary["next_commands"]:
+            print(f"  {command}")
     return 0
