@@ -14,20 +14,22 @@ model:
   num_classes: 20
   lidar_backbone:
     name: small_rv
+    params: {head_channels: 8}   # final = 3 x 8: late fusion runs at (1,1) of the crop, kept narrow for the CPU
   camera_backbone:
     name: small_camera
+    params: {head_channels: 8}
   fusion:
     # Each lidar tap (strides (2,8), (4,16), (8,32)) fused at the next-finer tap's stride, the finest
     # at (1,1) of the crop, as the authors' code; block widths 0.75x the concatenation
-    # (model.fusion_module.width); two-way FPN with laterals at 48 channels.
-    neck: {channels: 48}
+    # (model.fusion_module.width); two-way FPN with laterals at 24 channels.
+    neck: {channels: 24}
     levels:
       - {grid_stride: [1, 1], block: {name: brb_bb}}
       - {grid_stride: [2, 8], block: {name: brb_bb}}
       - {grid_stride: [4, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
-    params: {channels: 32}   # late_fusion defaults to true
+    params: {channels: 8}   # 3 x 8 = 24 channels at (1,1); late_fusion defaults to true
   late_fusion:
     block: {name: brb_bb}
 train:

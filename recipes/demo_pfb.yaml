@@ -4,7 +4,7 @@ name: demo_pfb
 model:
   head:
     name: lidar_semantic
-    params: {channels: 32}
+    params: {channels: 8}
   late_fusion: null
 train:
   out_dir: runs/demo_pfb

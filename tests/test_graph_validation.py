@@ -34,10 +34,11 @@ def test_plan_propagates_specs():
     assert level0.primary == plan.lidar_spec.pyramid[0]
     # the camera tap aligned to the lidar tap's width; the block emits 0.75x the concatenation
     assert level0.block_input.features == FeatureSpec(2 * level0.primary.channels, (1, 1))
-    assert [m.channels for m in plan.levels] == [48, 72, 96] and plan.neck_channels == 48
-    assert plan.head_spec.features == FeatureSpec(96, (1, 1)) and plan.head_spec.late_fusion
-    assert [(m.block_input.features.channels, m.channels) for m in plan.late] == [(192, 144), (240, 180)]
-    assert plan.classifier_input == FeatureSpec(180, (1, 1))
+    assert [m.channels for m in plan.levels] == [48, 72, 96] and plan.neck_channels == 24
+    assert plan.head_spec.features == FeatureSpec(24, (1, 1)) and plan.head_spec.late_fusion
+    # lidar final (24) + camera final aligned to 24 -> 36; then + the head's 24 -> 45
+    assert [(m.block_input.features.channels, m.channels) for m in plan.late] == [(48, 36), (60, 45)]
+    assert plan.classifier_input == FeatureSpec(45, (1, 1))
 
 
 def test_validation_allocates_no_weights(monkeypatch):
