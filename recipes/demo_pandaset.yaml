@@ -27,17 +27,19 @@ model:
   num_classes: 15
   lidar_backbone:
     name: small_rv
+    params: {head_channels: 8}   # narrow decoders, as demo_cpu.yaml: late fusion runs at (1,1) of the crop
   camera_backbone:
     name: small_camera
+    params: {head_channels: 8}
   fusion:
-    neck: {channels: 48}
+    neck: {channels: 24}
     levels:
       - {grid_stride: [1, 1], block: {name: brb_bb}}
       - {grid_stride: [2, 8], block: {name: brb_bb}}
       - {grid_stride: [4, 16], block: {name: brb_bb}}
   head:
     name: pyramid_fusion
-    params: {channels: 32}
+    params: {channels: 8}
   late_fusion:
     block: {name: brb_bb}
 train:
