@@ -1,4 +1,4 @@
-"""The four plugin kinds and their contracts.
+"""The plugin kinds and their contracts: four model kinds and the training ``logger``.
 
 A plugin is a class with a static side (``output_spec``: pure, cheap, no tensors) and a
 runtime side (``build``: an ``nn.Module`` whose forward returns exactly what the static
@@ -16,11 +16,17 @@ sizes by the ceil rule of :mod:`pyfu_registry.specs`):
   ``B x out x h x w`` (same resolution).
 * ``head``: input a list of fused pyramid tensors (fine to coarse) on the overlap crop;
   forward returns one tensor with the spec's channels at the finest level's resolution.
+* ``logger``: no tensors. ``start(params, run)`` gets the stage's parameters and recipe and
+  returns a :class:`LoggerSession` that takes scalar metrics per step, the artefacts at the
+  end, and is closed last (:mod:`pyfu_registry.train.loggers` calls it on rank 0 only).
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar, Generic, NamedTuple, TypeVar, get_args
 
 import torch
@@ -36,7 +42,9 @@ PLUGIN_API_VERSION = 1
 #: The entry-point forms a plugin of :data:`PLUGIN_API_VERSION` may use.
 ENTRY_POINT_FORMS = ("module with the pyfu_plugins hook", "plugin class (pkg.module:Class)")
 
-KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
+#: The kinds that build a part of the model (the conformance kit's tensor checks apply to these).
+MODEL_KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
+KINDS = (*MODEL_KINDS, "logger")
 
 
 class PluginParams(BaseModel):
@@ -144,9 +152,65 @@ class Head(Plugin[P]):
         """The module; ``forward(pyramid: list[Tensor]) -> Tensor`` matching ``output_spec``."""
 
 
+@dataclass(frozen=True)
+class LogRun:
+    """What a logger is told when a stage run starts: where, which stage, its parameters and recipe.
+
+    ``params`` are the recipe's values as dotted paths (``train.stages.0.optimizer.lr``) with
+    scalar values; ``run_dir`` is the run's output folder, ``stage_dir`` the stage's own.
+    """
+
+    recipe_name: str
+    stage: str
+    run_dir: Path
+    stage_dir: Path
+    fingerprint: str
+    start_iteration: int
+    max_iterations: int
+    world_size: int
+    params: Mapping[str, str | int | float | bool | None] = field(default_factory=dict)
+    recipe_yaml: str = ""
+
+
+@dataclass(frozen=True)
+class LogArtefacts:
+    """What a finished stage leaves: files to keep (curves, metrics log) and the final checkpoint."""
+
+    files: tuple[Path, ...]
+    checkpoint: Path
+    summary: Mapping[str, float] = field(default_factory=dict)
+
+
+class LoggerSession(ABC):
+    """One stage run's connection to a logging back end (an MLflow run, a TensorBoard writer)."""
+
+    @abstractmethod
+    def log_metrics(self, step: int, metrics: Mapping[str, float]) -> None:
+        """Scalar metrics at iteration ``step`` (``train/loss``, ``train/lr``, ``valid/miou``, ...)."""
+
+    @abstractmethod
+    def log_artefacts(self, artefacts: LogArtefacts) -> None:
+        """Once, when the stage completed: its curves, metrics log and final checkpoint path."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Always, last (also when the stage stopped early or failed); flush and release."""
+
+
+class Logger(Plugin[P]):
+    """A training logger: gets each stage run's parameters, metrics and artefacts on rank 0."""
+
+    kind: ClassVar[str] = "logger"
+
+    @abstractmethod
+    def start(self, params: P, run: LogRun) -> LoggerSession:
+        """Open a session for one stage run and record its parameters and recipe."""
+
+
 KIND_BASES: dict[str, type[Plugin]] = {
     "lidar_backbone": LidarBackbone,
     "camera_backbone": CameraBackbone,
     "fusion_block": FusionBlock,
     "head": Head,
+    "logger": Logger,
 }

@@ -1,7 +1,7 @@
 """``pyfu plugins new``: the skeleton of a plugin package that installs and conforms unchanged.
 
 The package has a ``pyproject.toml`` whose ``pyfu.plugins`` entry point names the plugin class,
-the plugin file (a small working network of the kind), a test running the conformance suite
+the plugin file (a small working plugin of the kind), a test running the conformance suite
 through the ``pyfu_conformance`` fixture, and a README. The templates are string constants
 here; only the plugin's forward differs per kind.
 """
@@ -43,7 +43,7 @@ A pyfu `{kind}` plugin, `{name}` (class `{cls}` in `{package}/{name}.py`).
     pyfu check-plugin {dist}:{name}
     pytest
 
-Use it from a recipe by name ({usage}). Replace the network in `{package}/{name}.py`
+Use it from a recipe by name ({usage}). Replace the code in `{package}/{name}.py`
 with yours, keeping `output_spec` and `build` in step; the guide is `docs/plugins.md` of
 pyfu-registry.
 '''
@@ -196,6 +196,48 @@ class {cls}(Head[{cls}Params]):
         return {cls}Net(params, input_spec)
 '''
 
+_LOGGER = '''"""Logger ``{name}``: each stage's metrics as CSV rows (step, name, value) in the stage folder."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping
+
+from pydantic import Field
+
+from pyfu_registry.interfaces import LogArtefacts, Logger, LoggerSession, LogRun, PluginParams
+
+
+class {cls}Params(PluginParams):
+    file_name: str = Field("{name}.csv", description="CSV file written in the stage folder")
+
+
+class {cls}Session(LoggerSession):
+    def __init__(self, params: {cls}Params, run: LogRun) -> None:
+        self.handle = open(run.stage_dir / params.file_name, "a", newline="", encoding="utf-8")  # noqa: SIM115
+        self.rows = csv.writer(self.handle)
+        for key, value in sorted(run.params.items()):
+            self.rows.writerow([run.start_iteration, f"param/{{key}}", value])
+
+    def log_metrics(self, step: int, metrics: Mapping[str, float]) -> None:
+        for key, value in metrics.items():
+            self.rows.writerow([step, key, float(value)])
+
+    def log_artefacts(self, artefacts: LogArtefacts) -> None:
+        self.rows.writerow(["end", "checkpoint", str(artefacts.checkpoint)])
+
+    def close(self) -> None:
+        self.handle.close()
+
+
+class {cls}(Logger[{cls}Params]):
+    name = "{name}"
+    summary = "Logger {name}"
+
+    def start(self, params: {cls}Params, run: LogRun) -> {cls}Session:
+        return {cls}Session(params, run)
+'''
+
 #: Per kind: the plugin template, its extra fields, and how a recipe names the plugin.
 _KIND_TEMPLATES: dict[str, tuple[str, dict[str, str], str]] = {
     "lidar_backbone": (_BACKBONE, {"base": "LidarBackbone", "kind_title": "Lidar backbone",
@@ -204,6 +246,7 @@ _KIND_TEMPLATES: dict[str, tuple[str, dict[str, str], str]] = {
                                     "strides": "((4, 4), (2, 2), (2, 2))"}, "model.camera_backbone.name: {name}"),
     "fusion_block": (_FUSION, {}, "model.fusion.levels[k].block.name: {name} or model.late_fusion.block.name: {name}"),
     "head": (_HEAD, {}, "model.head.name: {name}"),
+    "logger": (_LOGGER, {}, "train.loggers: [{{name: {name}}}]"),
 }
 
 

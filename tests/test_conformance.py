@@ -27,10 +27,16 @@ pytest_plugins = ["pytester", "thirdparty_packages"]
 
 @pytest.mark.parametrize("info", get_registry().all(), ids=lambda i: i.qualified_name)
 def test_every_installed_plugin_conforms(info: PluginInfo) -> None:
+    if info.kind == "logger" and info.name in ("tensorboard", "mlflow"):  # the built-ins' optional extras
+        pytest.importorskip(info.name, reason=f'needs the {info.name} extra: pip install -e ".[{info.name}]"')
     report = run_checks(info)  # with the plugin's conformance_params, else its defaults
     assert report.passed, str(report)
     kind_checks = {"backbone_features"} if info.kind.endswith("backbone") else set()
-    assert {r.name for r in report.results} == set(CHECKS) - {"backbone_features"} | kind_checks
+    logger_checks = {"logger_session", "logger_early_close"}
+    if info.kind == "logger":  # no tensors: its parameter schema and a whole session
+        assert {r.name for r in report.results} == {"params_schema"} | logger_checks
+        return
+    assert {r.name for r in report.results} == set(CHECKS) - {"backbone_features"} - logger_checks | kind_checks
 
 
 # -- deliberately broken plugins -------------------------------------------------------

@@ -19,6 +19,7 @@ from ..errors import PluginError
 from ..interfaces import KINDS, Plugin, PluginParams
 from ..registry import PluginInfo
 from ..specs import Size
+from . import logger_checks  # noqa: F401 - registers the logger kind's checks in CHECKS
 from .checks import CHECKS, Check, PromiseBroken, Subject
 from .inputs import REFERENCE_SIZES, default_input_spec, input_summary
 from .report import CheckResult, ConformanceReport

@@ -22,7 +22,7 @@ from torch import nn
 
 from ..contracts import (BACKBONE_KINDS, Breach, InputSpec, declared_outputs, named_outputs, output_breaches,
                          spec_breaches)
-from ..interfaces import KINDS, Plugin, PluginParams
+from ..interfaces import KINDS, MODEL_KINDS, Plugin, PluginParams
 from ..specs import BackboneSpec, FeatureSpec, HeadSpec, Size
 from ..train.freeze import apply_freeze, set_train_mode
 from .inputs import BATCH, describe_input, example_inputs, first_samples, output_tensors
@@ -88,7 +88,7 @@ class Check:
     name: str
     promise: str
     run: Callable[[Subject], str]
-    kinds: tuple[str, ...] = KINDS
+    kinds: tuple[str, ...] = MODEL_KINDS
 
     def applies_to(self, kind: str) -> bool:
         return kind in self.kinds
@@ -115,7 +115,7 @@ class Check:
 CHECKS: dict[str, Check] = {}
 
 
-def _check(name: str, promise: str, kinds: Iterable[str] = KINDS) -> Callable[[Callable[[Subject], str]], Callable[[Subject], str]]:
+def _check(name: str, promise: str, kinds: Iterable[str] = MODEL_KINDS) -> Callable[[Callable[[Subject], str]], Callable[[Subject], str]]:
     def register(run: Callable[[Subject], str]) -> Callable[[Subject], str]:
         CHECKS[name] = Check(name, promise, run, tuple(kinds))
         return run
@@ -135,7 +135,7 @@ def _joined(breaches: Iterable[Breach]) -> str:
 
 
 # -- static side ----------------------------------------------------------------------
-@_check("params_schema", "the parameter model rejects unknown options")
+@_check("params_schema", "the parameter model rejects unknown options", KINDS)
 def check_params_schema(subject: Subject) -> str:
     raw = {**subject.params.model_dump(), UNKNOWN_OPTION: 1}
     try:

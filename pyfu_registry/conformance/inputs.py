@@ -37,11 +37,15 @@ def default_input_spec(kind: str) -> InputSpec:
     if kind == "head":
         # The PFB's default output grids (DESIGN §4): one octave apart on both axes.
         return HeadInput((FeatureSpec(16, (2, 4)), FeatureSpec(24, (4, 8)), FeatureSpec(32, (8, 16))))
+    if kind == "logger":
+        return None  # a logger takes no tensors (its checks: conformance/logger_checks.py)
     raise ValueError(f"unknown plugin kind {kind!r}")
 
 
 def input_summary(input_spec: InputSpec, sizes: tuple[Size, ...]) -> str:
     """The input the checks feed, in words (``pyfu check-plugin`` prints it before the results)."""
+    if input_spec is None:
+        return "a stage run's parameters and recipe, metrics of 3 steps, curves and a checkpoint path"
     cases = " and ".join(describe_input(input_spec, size) for size in sizes)
     if isinstance(input_spec, BackboneInput):
         return f"{input_spec.channels}-channel image, num_classes {input_spec.num_classes}; {cases}"

@@ -365,6 +365,8 @@ def _check_backbone_classes(v: _Validator, recipe: Recipe) -> None:
 def _check_train(v: _Validator, recipe: Recipe) -> None:
     """Training settings that cannot work together, found before any stage starts."""
     train = recipe.train
+    for k, ref in enumerate(train.loggers):  # names and parameters of the logger plugins
+        v.resolve("logger", ref, ("train", "loggers", k))
     if train.precision == "fp16" and train.device.split(":")[0] == "cpu":
         v.problem(("train", "precision"), "fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu",
                   "use bf16 or fp32 on the CPU")

@@ -13,26 +13,11 @@ from pydantic import Field, PositiveInt, PrivateAttr, field_validator
 
 from ..data.config import DataConfig
 from ..train.config import TrainConfig
+from .plugin_ref import PluginRef
 from .section import Section
 
 #: A per-axis (rows, columns) stride of positive integers.
 GridStride = tuple[PositiveInt, PositiveInt]
-
-
-class PluginRef(Section):
-    """A registered plugin by name (or ``dist:name``) and its parameters."""
-
-    name: str
-    params: dict[str, Any] = {}
-
-    @field_validator("name")
-    @classmethod
-    def _no_import_paths(cls, value: str) -> str:
-        dist, _, bare = value.rpartition(":")
-        if not bare.isidentifier() or any(c in dist for c in "/:\\ "):
-            raise ValueError(f"{value!r} is not a plugin name (name or dist:name): recipes name registered "
-                             "plugins, never import paths")
-        return value
 
 
 class BackboneRef(PluginRef):

@@ -34,7 +34,7 @@ def recipe_sha256(recipe: Recipe) -> str:
     """Digest of the resolved recipe without what only says where and how loudly it runs: a study
     reruns a recorded (variant, seed) when its recipe changed. Not a stage fingerprint."""
     data = recipe.model_dump(mode="json")
-    for key in ("out_dir", "progress", "log_every"):
+    for key in ("out_dir", "progress", "log_every", "loggers"):
         data["train"].pop(key, None)
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode("utf-8")).hexdigest()
 

@@ -13,6 +13,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
+from ..recipe.plugin_ref import PluginRef
 from ..recipe.section import Section
 
 StageName = Literal["lidar", "camera", "fusion"]
@@ -78,7 +79,9 @@ class TrainConfig(Section):
     ``precision``: ``fp32``; ``bf16`` (autocast on CPU or CUDA); ``fp16`` (CUDA autocast with a
     gradient scaler; refused on CPU). ``device``: ``auto`` (CUDA when present), ``cpu``, ``cuda``
     or ``cuda:N``; under ``torchrun`` each rank takes ``cuda:LOCAL_RANK``. ``progress`` shows a
-    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given.
+    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given. ``loggers``: logger
+    plugins (``[{name: tensorboard}, {name: mlflow, params: {tracking_uri: ...}}]``) that get each
+    stage's parameters, metrics and artefacts on rank 0; they never change a result.
     """
 
     out_dir: str = "runs/default"
@@ -90,6 +93,7 @@ class TrainConfig(Section):
     progress: bool = True
     threads: int | None = Field(None, ge=1)
     stages: list[StageConfig] = []
+    loggers: list[PluginRef] = []
 
     @model_validator(mode="after")
     def _unique_stages(self) -> "TrainConfig":

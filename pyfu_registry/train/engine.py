@@ -37,6 +37,7 @@ from .freeze import float_checksum, module_digests, set_train_mode, trainable_pa
 from .handover import HandOver, freeze, hand_over
 from .interrupt import StopSignals, TrainingInterrupted
 from .layout import StagePlace, stage_place
+from .loggers import LoggerCallback
 from .losses import cached_class_weights, weighted_cross_entropy
 from .metrics_log import MetricsLog
 from .optimizer import make_optimizer
@@ -127,12 +128,13 @@ class StageRunner:
 
     def __init__(self, recipe: Recipe, place: StagePlace, work_dir: Path, ctx: DistContext, *, resume: bool,
                  overwrite: bool, stop_after: int | None, model_factory: ModelFactory, data: DataSource,
-                 precision: Precision, in_store: bool = False) -> None:
+                 precision: Precision, in_store: bool = False, run_dir: Path | None = None) -> None:
         self.recipe = recipe
         self.place = place
         self.index = place.index
         self.config: StageConfig = recipe.train.stages[place.index]
         self.work_dir = work_dir  # the run's folder (class-weight cache)
+        self.log_dir = run_dir or work_dir  # the run's own output folder (loggers' default place)
         self.dir = place.directory
         self.ckpt_path = place.checkpoint
         self.fingerprint = place.fingerprint
@@ -178,8 +180,9 @@ class StageRunner:
     def callbacks(self) -> list[cb.Callback]:
         """The stage's callbacks, in the order they run."""
         progress = [cb.ProgressBar(self.config.name)] if self.ctx.is_main and self.recipe.train.progress else []
+        loggers = [LoggerCallback(self)] if self.ctx.is_main and self.recipe.train.loggers else []
         return [cb.ThroughputLog(self), *progress, cb.PeriodicValidation(self), cb.PeriodicCheckpoint(self),
-                cb.EndOfStageChecks(self), cb.FinalCheckpoint(self), cb.Curves(self)]
+                cb.EndOfStageChecks(self), cb.FinalCheckpoint(self), cb.Curves(self), *loggers]
 
     def loop(self, state: StageState, callbacks: list[cb.Callback], signals: StopSignals) -> str | None:
         """Steps until the last iteration; returns why it stopped early (``stop_after=N``, a signal) or None."""
@@ -523,7 +526,7 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
             place = stage_place(recipe, index, work_dir, store, ctx.device.type)
             runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
                                  stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
-                                 in_store=store is not None)
+                                 in_store=store is not None, run_dir=Path(out_dir or recipe.train.out_dir))
             result = runner.run()
             results.append(result)
             if not result.complete:
