@@ -11,21 +11,17 @@ import torch
 
 from pyfu_registry.train.checkpoint import load_checkpoint
 from pyfu_registry.train.metrics_log import read_metrics
-from train_fixtures import tiny_recipe_data, tiny_root, write_recipe  # noqa: F401  (fixture)
+from train_fixtures import DDP_STAGES, tiny_recipe_data, tiny_root, write_recipe  # noqa: F401  (fixture)
 
-TORCHRUN = Path(sys.executable).with_name("torchrun")
+#: ``torchrun`` itself, run by this interpreter (a copied venv's script may name another one).
+TORCHRUN = [sys.executable, "-m", "torch.distributed.run"]
 
 
 def test_torchrun_two_processes_gloo_identical_ranks(tiny_root, tmp_path):
     out = tmp_path / "ddp"
-    stages = [
-        {"name": "lidar", "iterations": 2, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
-        {"name": "camera", "iterations": 1, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
-        {"name": "fusion", "iterations": 2, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
-    ]
-    recipe = write_recipe(tmp_path / "ddp.yaml", tiny_recipe_data(tiny_root, out, stages))
+    recipe = write_recipe(tmp_path / "ddp.yaml", tiny_recipe_data(tiny_root, out, DDP_STAGES))
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONUNBUFFERED="1")
-    command = [str(TORCHRUN), "--standalone", "--nproc_per_node=2", "-m", "pyfu_registry.cli", "train", str(recipe),
+    command = [*TORCHRUN, "--standalone", "--nproc_per_node=2", "-m", "pyfu_registry.cli", "train", str(recipe),
                "--json"]
     done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]

@@ -17,6 +17,14 @@ REPO = Path(__file__).resolve().parent.parent
 CROP = {"top": 0, "left": 48, "height": 10, "width": 32}
 
 
+#: The stages of the DDP tests: every stage, two iterations or one, plain SGD.
+DDP_STAGES = [
+    {"name": "lidar", "iterations": 2, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
+    {"name": "camera", "iterations": 1, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
+    {"name": "fusion", "iterations": 2, "batch_size": 2, "optimizer": {"name": "sgd", "lr": 0.01}},
+]
+
+
 def tiny_recipe_data(root: Path, out_dir: Path, stages: list[dict] | None = None, **train) -> dict:
     """A complete tiny PyFu recipe as a mapping."""
     stages = stages if stages is not None else [
