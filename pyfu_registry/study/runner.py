@@ -17,17 +17,29 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from ..recipe.schema import Recipe
 from .records import RunRecord, StageRecord, StudyRecord, read_runs, write_text_atomic
 from .report import format_table, plot_study, summarize
 from .schema import Study, Variant
 
+if TYPE_CHECKING:
+    from .plan import RunNode
+    from .ray_executor import RayOptions
+
 Say = Callable[[str], None]
 
 
+class StudyRunFailed(Exception):
+    """Runs of the study failed for good (after their retries); the finished ones are recorded."""
+
+
 def say(message: str) -> None:
-    print(f"[study] {message}", file=sys.stderr, flush=True)
+    from tqdm import tqdm
+
+    tqdm.write(f"[study] {message}", file=sys.stderr)  # above the study's bar, when one is shown
+    sys.stderr.flush()
 
 
 def recipe_sha256(recipe: Recipe) -> str:
@@ -53,6 +65,8 @@ class StudyRunner:
     announce: Say = say
     #: The stage store (default ``OUT/stages``); studies that share one reuse each other's stages.
     store: Path | None = None
+    #: Run the stages as Ray tasks with these options (None: one after another in this process).
+    ray: RayOptions | None = None
 
     def __post_init__(self) -> None:
         self.store = Path(self.store) if self.store is not None else self.out / "stages"
@@ -66,6 +80,7 @@ class StudyRunner:
         total = len(study.seeds) * len(study.variants)
         done = 0
         t_study = time.perf_counter()
+        todo: list[tuple[str, int, Recipe, str]] = []
         for seed in study.seeds:
             for variant in study.variants:
                 done += 1
@@ -76,18 +91,75 @@ class StudyRunner:
                     self.announce(f"{done}/{total} {variant.name} seed {seed}: mIoU {100 * finished.miou:.1f} "
                                   "(finished earlier, kept)")
                     continue
+                if self.ray is not None:
+                    todo.append((variant.name, seed, recipe, sha))
+                    continue
                 run = self._run(variant, seed, recipe, sha)
-                record.replace(run)
-                record.write(self.json_path)
-                self.write_table(record)
-                stages = ", ".join(f"{s.name} {'reused' if s.reused else 'trained'}" for s in run.stages)
+                self._record(record, run)
                 self.announce(f"{done}/{total} {variant.name} seed {seed}: mIoU {100 * run.miou:.1f} "
-                              f"({run.source}; {stages}) in {run.wall_s:.0f} s, study {time.perf_counter() - t_study:.0f} s")
+                              f"({run.source}; {self._stages_text(run)}) in {run.wall_s:.0f} s, "
+                              f"study {time.perf_counter() - t_study:.0f} s")
+        if todo:
+            self._run_on_ray(record, todo)
         record.complete = True
         record.write(self.json_path)
         self.write_table(record)
         plot_study(study.name, self._rows(record), record.runs, list(study.seeds), self.out / "study.png")
         return record
+
+    def _record(self, record: StudyRecord, run: RunRecord) -> None:
+        """Keep ``run`` in ``study.json`` and the table at once (an interrupted study keeps it)."""
+        record.replace(run)
+        record.write(self.json_path)
+        self.write_table(record)
+
+    @staticmethod
+    def _stages_text(run: RunRecord) -> str:
+        return ", ".join(f"{s.name} {'reused' if s.reused else 'trained'}" for s in run.stages)
+
+    def _run_on_ray(self, record: StudyRecord, todo: list[tuple[str, int, Recipe, str]]) -> None:
+        """The missing runs as Ray tasks (:mod:`.ray_executor`); raises :class:`StudyRunFailed` when some
+        failed for good, after recording every run that finished."""
+        from tqdm import tqdm
+
+        from .plan import plan_study
+        from .ray_executor import RayStudy, check_store
+
+        assert self.ray is not None and self.store is not None
+        store = check_store(self.store)
+        executor = RayStudy(self.ray, store, self.announce)
+        stages, runs = plan_study(todo, store, ray_device_type(todo[0][2], self.ray.gpus_per_run))
+        claimed: dict[str, str] = {}  # stage -> the first run (study order) that needs it: that one trains it
+        for run in runs:
+            for key in run.stages:
+                claimed.setdefault(key, run.label)
+        executor.connect()
+        bar = tqdm(total=len(runs), desc=f"study {self.study.name}", unit="run", file=sys.stderr, dynamic_ncols=True)
+        t_study = time.perf_counter()
+
+        def finished(run: RunNode, value: dict[str, Any]) -> None:
+            stage_records, wall = [], float(value["seconds"])
+            for key, stage in zip(run.stages, value["stages"]):
+                reused = bool(stage["reused"]) or claimed[key] != run.label
+                wall += 0.0 if reused else float(stage["seconds"])
+                stage_records.append(StageRecord(stage["name"], stage["fingerprint"], reused, stage["checkpoint"]))
+            result = run_record(run.variant, run.seed, stage_records, value["report"], run.sha, wall)
+            self._record(record, result)
+            bar.update(1)
+            self.announce(f"{run.label}: mIoU {100 * result.miou:.1f} ({result.source}; {self._stages_text(result)}), "
+                          f"study {time.perf_counter() - t_study:.0f} s")
+
+        try:
+            failures = executor.run(stages, runs, finished)
+        finally:
+            bar.close()
+            executor.ray.shutdown()
+        order = {(v.name, s): i for i, (s, v) in enumerate((s, v) for s in self.study.seeds for v in self.study.variants)}
+        record.runs.sort(key=lambda r: order.get((r.variant, r.seed), -1))  # study order, like the local executor
+        record.write(self.json_path)
+        if failures:
+            raise StudyRunFailed("run(s) of the study failed (the finished ones are in study.json; rerun to "
+                                 "continue):\n" + "\n".join(f"- {f}" for f in failures))
 
     def _run_dir(self, variant: Variant, seed: int) -> Path:
         """The run's ``train.out_dir`` (its stages live in the store; the recipe names this folder)."""
@@ -103,10 +175,7 @@ class StudyRunner:
         results = train(recipe, stage_store=self.store)
         stages = [StageRecord(r.name, r.fingerprint.digest, r.reused, str(r.checkpoint)) for r in results]
         report = evaluate(recipe, str(results[-1].checkpoint))
-        source = "fused" if report["fused"] else "lidar"
-        points = report[source]["points"]
-        return RunRecord(variant.name, seed, stages, float(points["miou"]), dict(points["per_class"]), source, sha,
-                         round(time.perf_counter() - t0, 1))
+        return run_record(variant.name, seed, stages, report, sha, time.perf_counter() - t0)
 
     def _rows(self, record: StudyRecord):
         return summarize(record.runs, record.variants, list(self.study.seeds), list(self.study.classes))
@@ -119,6 +188,23 @@ class StudyRunner:
         return path
 
 
-def run_study(study: Study, out: str | Path, *, announce: Say = say, store: str | Path | None = None) -> StudyRecord:
-    """Run ``study`` into ``out``, its stages in ``store`` (default ``OUT/stages``; see :class:`StudyRunner`)."""
-    return StudyRunner(study, Path(out), announce, store).run()
+def run_record(variant: str, seed: int, stages: list[StageRecord], report: dict[str, Any], sha: str,
+               wall_s: float) -> RunRecord:
+    """A finished run from its stages and its evaluation report: the fused point mIoU, else the lidar's."""
+    source = "fused" if report.get("fused") else "lidar"
+    points = report[source]["points"]
+    return RunRecord(variant, seed, stages, float(points["miou"]), dict(points["per_class"]), source, sha,
+                     round(wall_s, 1))
+
+
+def ray_device_type(recipe: Recipe, gpus_per_run: float) -> str:
+    """The device type the Ray tasks train on (part of each stage fingerprint): CUDA only with GPUs per run."""
+    device = recipe.train.device
+    return "cuda" if device.startswith("cuda") or (device == "auto" and gpus_per_run > 0) else "cpu"
+
+
+def run_study(study: Study, out: str | Path, *, announce: Say = say, store: str | Path | None = None,
+              ray: RayOptions | None = None) -> StudyRecord:
+    """Run ``study`` into ``out``, its stages in ``store`` (default ``OUT/stages``; see :class:`StudyRunner`),
+    in this process or, with ``ray``, as tasks on a Ray cluster."""
+    return StudyRunner(study, Path(out), announce, store, ray).run()
