@@ -9,11 +9,11 @@ from pathlib import Path
 
 from pydantic import Field
 
-from pyfu_registry.errors import PyfuError
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import LogArtefacts, Logger, LoggerSession, LogRun, PluginParams
 
-INSTALL = 'pip install -e ".[mlflow]"  (or pip install mlflow)'
+from . import require
+
 #: MLflow 3 refuses a ``file:`` store unless this is set ("maintenance mode"); the default store is one.
 ALLOW_FILE_STORE = "MLFLOW_ALLOW_FILE_STORE"
 #: MLflow takes at most this many parameters per request.
@@ -61,11 +61,10 @@ class MlflowLogger(Logger[MlflowParams]):
     summary = "MLflow tracking (params, metric history, curves, checkpoint path); needs the mlflow extra"
 
     def start(self, params: MlflowParams, run: LogRun) -> MlflowSession:
-        try:
-            from mlflow.entities import Param
-            from mlflow.tracking import MlflowClient
-        except ImportError as error:
-            raise PyfuError(f"the mlflow package is not installed ({error}); {INSTALL}") from None
+        require("mlflow", "mlflow")
+        from mlflow.entities import Param
+        from mlflow.tracking import MlflowClient
+
         uri = params.tracking_uri or default_tracking_uri(run)
         if uri.startswith("file:") or "://" not in uri:
             os.environ.setdefault(ALLOW_FILE_STORE, "true")  # a local folder store, as asked for

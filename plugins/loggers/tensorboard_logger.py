@@ -7,11 +7,11 @@ from pathlib import Path
 
 from pydantic import Field
 
-from pyfu_registry.errors import PyfuError
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import LogArtefacts, Logger, LoggerSession, LogRun, PluginParams
 
-INSTALL = 'pip install -e ".[tensorboard]"  (or pip install tensorboard)'
+from . import require
+
 
 
 class TensorBoardParams(PluginParams):
@@ -50,10 +50,9 @@ class TensorBoardLogger(Logger[TensorBoardParams]):
     summary = "TensorBoard event files (scalars, recipe, curves); needs the tensorboard extra"
 
     def start(self, params: TensorBoardParams, run: LogRun) -> TensorBoardSession:
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-        except ImportError as error:
-            raise PyfuError(f"the tensorboard package is not installed ({error}); {INSTALL}") from None
+        require("tensorboard", "tensorboard")
+        from torch.utils.tensorboard import SummaryWriter
+
         log_dir = Path(params.log_dir) if params.log_dir else run.stage_dir / "tensorboard"
         return TensorBoardSession(SummaryWriter(str(log_dir), flush_secs=params.flush_secs), run)
 
