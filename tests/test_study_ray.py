@@ -155,3 +155,21 @@ def test_ray_options_need_the_ray_executor_and_an_absolute_store(study_files, tm
     err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--executor", "ray",
                   "--store", "relative/stages", cwd=tmp_path)
     assert "absolute" in err and "relative/stages" in err and not (tmp_path / "relative").exists()
+
+
+@pytest.mark.slow
+def test_a_run_that_keeps_failing_is_named_and_exits_1_the_others_finish(tiny_root, cluster, tmp_path):
+    variants = {"LF": {"recipe": "lf.yaml"}, "diverges": {"set": {"train.stages[2].optimizer.lr": 1e30}}}
+    path = write_tiny_study(tmp_path / "files", tiny_root, seeds=(0,), variants=variants)
+    out = tmp_path / "out"
+    done = subprocess.run([*PYFU, "study", str(path), "--out", str(out), "--set", "train.threads=1", "--executor",
+                           "ray", "--address", cluster, "--retries", "1"], env=_env(), capture_output=True, text=True,
+                          timeout=900)
+    assert done.returncode == 1, done.stderr[-3000:]
+    log = done.stderr
+    assert re.search(r"retrying stage fusion \w+ \(diverges seed 0\) \(attempt 2 of 2\): PyfuError: .*loss is", log)
+    assert re.search(r"pyfu: error: run\(s\) of the study failed.*\n- stage fusion \w+ \(diverges seed 0\): "
+                     r"PyfuError: .*loss is", log), log[-3000:]
+    assert "FAILED stage fusion" in log and "done evaluation of diverges" not in log
+    record = json.loads((out / "study.json").read_text())
+    assert [(r["variant"], r["seed"]) for r in record["runs"]] == [("LF", 0)]  # what finished stays finished
