@@ -185,6 +185,22 @@ class RayStudy:
 
         for key in tasks:
             submit(key)
+        try:
+            self._wait_all(tasks, by_run, live, current, submit, descendants, on_run)
+        except BaseException:
+            for ref in list(live):  # Ctrl-C or a driver error: leave nothing queued or running on the cluster
+                try:
+                    ray.cancel(ref)
+                except Exception:  # noqa: BLE001, S110 - finished meanwhile, or the cluster is gone
+                    pass
+            raise
+        return [f"{t.label}: {t.error}" for t in tasks.values() if t.state == "failed" and t.error]
+
+    def _wait_all(self, tasks: dict[str, _Task], by_run: dict[str, RunNode], live: dict[Any, str],
+                  current: dict[str, Any], submit: Callable[[str], None], descendants: Callable[[str], list[str]],
+                  on_run: Callable[[RunNode, dict], None]) -> None:
+        """Take each finished task as it comes: record it, or retry or fail it (:meth:`_failed`)."""
+        ray = self.ray
         while live:
             ready, _ = ray.wait(list(live), num_returns=1)
             ref = ready[0]
@@ -201,7 +217,6 @@ class RayStudy:
                           + (" (reused from the store)" if value.get("reused") else ""))
             if key in by_run:
                 on_run(by_run[key], value)
-        return [f"{t.label}: {t.error}" for t in tasks.values() if t.state == "failed" and t.error]
 
     def _failed(self, task: _Task, error: Exception, tasks: dict[str, _Task], current: dict[str, Any],
                 live: dict[Any, str], submit: Callable[[str], None], descendants: Callable[[str], list[str]]) -> None:

@@ -133,8 +133,7 @@ class StudyRunner:
         for run in runs:
             for key in run.stages:
                 claimed.setdefault(key, run.label)
-        executor.connect()
-        bar = tqdm(total=len(runs), desc=f"study {self.study.name}", unit="run", file=sys.stderr, dynamic_ncols=True)
+        bar = None
         t_study = time.perf_counter()
 
         def finished(run: RunNode, value: dict[str, Any]) -> None:
@@ -150,10 +149,14 @@ class StudyRunner:
                           f"study {time.perf_counter() - t_study:.0f} s")
 
         try:
+            executor.connect()
+            bar = tqdm(total=len(runs), desc=f"study {self.study.name}", unit="run", file=sys.stderr,
+                       dynamic_ncols=True)
             failures = executor.run(stages, runs, finished)
         finally:
-            bar.close()
-            executor.ray.shutdown()
+            if bar is not None:
+                bar.close()
+            executor.ray.shutdown()  # leaves a cluster we joined; stops the local one we started
         order = {(v.name, s): i for i, (s, v) in enumerate((s, v) for s in self.study.seeds for v in self.study.variants)}
         record.runs.sort(key=lambda r: order.get((r.variant, r.seed), -1))  # study order, like the local executor
         record.write(self.json_path)
