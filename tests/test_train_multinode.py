@@ -5,6 +5,7 @@ failure naming the rank."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import re
 import signal
@@ -53,7 +54,9 @@ def _model_states(out: Path) -> dict[str, dict[str, torch.Tensor]]:
 def test_two_nodes_equal_one_node_with_two_processes_bit_for_bit(tiny_root, tmp_path):
     single_out, multi_out = tmp_path / "one-node", tmp_path / "two-nodes"
     single = write_recipe(tmp_path / "one.yaml", tiny_recipe_data(tiny_root, single_out, DDP_STAGES))
-    multi = write_recipe(tmp_path / "two.yaml", tiny_recipe_data(tiny_root, multi_out, DDP_STAGES))
+    # with the tensorboard extra, a logger rides along: it must not change a bit, and rank 0 alone writes
+    loggers = [{"name": "tensorboard"}] if importlib.util.find_spec("tensorboard") else []
+    multi = write_recipe(tmp_path / "two.yaml", tiny_recipe_data(tiny_root, multi_out, DDP_STAGES, loggers=loggers))
     done = subprocess.run([*TORCHRUN, "--standalone", "--nproc_per_node=2", *TRAIN, str(single)], env=_env(),
                           capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -73,6 +76,8 @@ def test_two_nodes_equal_one_node_with_two_processes_bit_for_bit(tiny_root, tmp_
         assert read_metrics(log, "rank_checksum")[0]["identical"]
         losses = [(r["iteration"], r["loss"]) for r in read_metrics(log, "train")]
         assert losses == [(r["iteration"], r["loss"]) for r in read_metrics(single_out / stage / "metrics.jsonl", "train")]
+        if loggers:
+            assert len(list((multi_out / stage / "tensorboard").glob("events.out.tfevents.*"))) == 1
 
 
 def _children(pid: int) -> list[int]:
