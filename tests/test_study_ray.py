@@ -155,6 +155,12 @@ def test_ray_options_need_the_ray_executor_and_an_absolute_store(study_files, tm
     err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--executor", "ray",
                   "--store", "relative/stages", cwd=tmp_path)
     assert "absolute" in err and "relative/stages" in err and not (tmp_path / "relative").exists()
+    from ray_fixtures import free_port
+
+    nobody = f"127.0.0.1:{free_port()}"  # nothing listens there: refused at once, not Ray's minutes of retries
+    err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out2"), "--executor", "ray", "--address", nobody,
+                  cwd=tmp_path)
+    assert f"cannot reach the Ray cluster at {nobody}" in err
 
 
 @pytest.mark.slow

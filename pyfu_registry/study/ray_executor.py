@@ -125,6 +125,8 @@ class RayStudy:
         ray = self.ray
         os.environ.setdefault("RAY_DEDUP_LOGS", "0")  # one progress line per task, never folded together
         address = self.options.address or os.environ.get("RAY_ADDRESS")
+        if address:
+            check_reachable(address)  # ray.init retries an unreachable GCS for minutes
         try:
             if address:
                 ray.init(address=address, log_to_driver=True, logging_level="warning")
@@ -242,6 +244,18 @@ class RayStudy:
         for key in descendants(task.key):
             tasks[key].state = "failed"
             live.pop(current.get(key), None)
+
+
+def check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """A ``host:port`` cluster address must accept a connection (``auto`` and ``ray://`` are left to Ray)."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not port.isdigit() or "://" in address:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as error:
+        raise PyfuError(f"cannot reach the Ray cluster at {address} (--address or RAY_ADDRESS): "
+                        f"{error.strerror or error}; start one with `ray start --head` or give its address") from None
 
 
 def _errored(ray: Any, ref: Any) -> bool:
