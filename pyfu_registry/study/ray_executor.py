@@ -231,8 +231,9 @@ class RayStudy:
                 return
         reason = failure_reason(ray, error)
         if task.attempts <= self.options.retries:
+            how = "evaluates again" if task.key.startswith("run:") else "resumes from its last checkpoint in the store"
             self.announce(f"retrying {task.label} (attempt {task.attempts + 1} of {self.options.retries + 1}): "
-                          f"{reason}; the stage resumes from its checkpoint in the store")
+                          f"{reason}; it {how}")
             submit(task.key)
             for key in descendants(task.key):
                 old = current.get(key)
