@@ -1,7 +1,9 @@
-"""The four plugin kinds' names, in pipeline order (no torch import: ``pyfu --help`` and the
+"""The plugin kinds' names, in pipeline order (no torch import: ``pyfu --help`` and the
 argument parser's choices use them)."""
 
-KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
+#: The kinds that build a part of the model (the conformance kit's tensor checks apply to these).
+MODEL_KINDS = ("lidar_backbone", "camera_backbone", "fusion_block", "head")
+KINDS = (*MODEL_KINDS, "logger")
 
 #: The variable naming plugins to disable (also ``--disable-plugin``).
 DISABLE_ENV = "PYFU_DISABLE_PLUGINS"
