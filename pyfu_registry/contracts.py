@@ -9,6 +9,11 @@ keeps its grid" or "the head emits at the finest stride" is stated in one place.
 A problem is a :class:`Breach`: the output port it concerns (``pyramid[0]``, ``final``,
 ``logits``, ``output``, ``features``; ``result`` for the type of the whole result) and a
 message with the numbers.
+
+Beyond shapes, every kind promises two things of each output tensor: its **dtype** is the
+dtype of the input (under autocast: the autocast dtype, or float32 for the ops autocast
+keeps in float32), and its values are **finite** whenever the input's are.
+:class:`Expect` says which of those a caller checks.
 """
 
 from __future__ import annotations
@@ -26,6 +31,41 @@ from .specs import (BackboneInput, BackboneSpec, FeatureSpec, FusionBlockInput, 
 InputSpec = Union[BackboneInput, FusionBlockInput, HeadInput]
 OutputSpec = Union[BackboneSpec, FeatureSpec, HeadSpec]
 BACKBONE_KINDS = ("lidar_backbone", "camera_backbone")
+
+
+@dataclass(frozen=True)
+class Expect:
+    """The value promises to check beside shapes: the allowed dtypes (None: unchecked) and
+    whether every value must be finite (only meaningful for finite inputs)."""
+
+    dtypes: tuple[torch.dtype, ...] | None = None
+    finite: bool = False
+
+    @classmethod
+    def of(cls, inputs: Any, *, finite: bool = True) -> Expect:
+        """What outputs computed from ``inputs`` (a tensor, or a list of them) promise here and
+        now: the input's dtype, plus the autocast dtype and float32 inside an autocast region;
+        finiteness only when every input value is finite."""
+        tensors = [t for t in (inputs if isinstance(inputs, (list, tuple)) else [inputs])
+                   if isinstance(t, torch.Tensor) and t.is_floating_point()]
+        if not tensors:
+            return cls()
+        return cls(allowed_dtypes(tensors[0]), finite and all(bool(t.isfinite().all()) for t in tensors))
+
+    def describe(self) -> str:
+        return " or ".join(dtype_name(d) for d in self.dtypes or ())
+
+
+def dtype_name(dtype: torch.dtype) -> str:
+    return str(dtype).removeprefix("torch.")
+
+
+def allowed_dtypes(tensor: torch.Tensor) -> tuple[torch.dtype, ...]:
+    """The dtypes an output computed from ``tensor`` may have (autocast state of its device)."""
+    device = tensor.device.type
+    if torch.is_autocast_enabled(device):
+        return tuple(dict.fromkeys((torch.get_autocast_dtype(device), torch.float32, tensor.dtype)))
+    return (tensor.dtype,)
 
 
 @dataclass(frozen=True)
@@ -120,8 +160,9 @@ def _hw(size: Any) -> str:
 
 
 def tensor_breaches(port: str, spec: FeatureSpec, tensor: Any, reference_hw: Size, context: str,
-                    batch: int | None = None) -> list[Breach]:
-    """How one output tensor differs from its declared spec over a reference grid of ``reference_hw``."""
+                    batch: int | None = None, expect: Expect = Expect()) -> list[Breach]:
+    """How one output tensor differs from its declared spec over a reference grid of ``reference_hw``
+    (and from the dtype and finiteness ``expect`` asks for)."""
     if not isinstance(tensor, torch.Tensor):
         return [Breach(port, f"expected a tensor, got {type(tensor).__name__}")]
     expected_hw = spec.size(reference_hw)
@@ -139,11 +180,27 @@ def tensor_breaches(port: str, spec: FeatureSpec, tensor: Any, reference_hw: Siz
         breaches.append(Breach(port, f"batch of {batch} in, batch of {got_b} out"))
     if not tensor.is_floating_point():
         breaches.append(Breach(port, f"expected a floating-point tensor, got {tensor.dtype}"))
+        return breaches
+    return breaches + value_breaches(port, tensor, expect)
+
+
+def value_breaches(port: str, tensor: torch.Tensor, expect: Expect) -> list[Breach]:
+    """The dtype and finiteness promises of one floating-point output."""
+    breaches = []
+    if expect.dtypes is not None and tensor.dtype not in expect.dtypes:
+        where = " (the input's dtype)" if len(expect.dtypes) == 1 else " (the input's dtype under autocast)"
+        breaches.append(Breach(port, f"dtype {dtype_name(tensor.dtype)}, expected {expect.describe()}{where}: "
+                                     f"compute in the input's dtype, don't cast (no .double(), no float64 weights)"))
+    if expect.finite:
+        bad = int((~tensor.detach().isfinite()).sum())
+        if bad:
+            breaches.append(Breach(port, f"{bad} of {tensor.numel()} values are not finite (NaN or inf) for a "
+                                         f"finite input"))
     return breaches
 
 
 def backbone_output_breaches(spec: BackboneSpec, result: Any, reference_hw: Size, context: str,
-                              batch: int | None = None) -> list[Breach]:
+                              batch: int | None = None, expect: Expect = Expect()) -> list[Breach]:
     """A backbone returns BackboneFeatures with the declared taps, ``final`` and ``logits``."""
     breaches = []
     if not isinstance(result, BackboneFeatures):
@@ -158,27 +215,27 @@ def backbone_output_breaches(spec: BackboneSpec, result: Any, reference_hw: Size
         breaches.append(Breach("pyramid", f"declared {taps_declared} taps, got {taps_got}"))
     elif isinstance(result, BackboneFeatures) and not isinstance(result.pyramid, tuple):
         breaches.append(Breach("pyramid", f"a tuple of tensors, got a {type(result.pyramid).__name__}"))
-    return breaches + _declared_breaches(spec, outputs, reference_hw, context, batch)
+    return breaches + _declared_breaches(spec, outputs, reference_hw, context, batch, expect)
 
 
 def fusion_block_output_breaches(spec: FeatureSpec, result: Any, reference_hw: Size, context: str,
-                                 batch: int | None = None) -> list[Breach]:
+                                 batch: int | None = None, expect: Expect = Expect()) -> list[Breach]:
     """A fusion block returns one tensor: the declared channels on its input's grid."""
-    return _declared_breaches(spec, {"output": result}, reference_hw, context, batch)
+    return _declared_breaches(spec, {"output": result}, reference_hw, context, batch, expect)
 
 
 def head_output_breaches(spec: HeadSpec, result: Any, reference_hw: Size, context: str,
-                         batch: int | None = None) -> list[Breach]:
+                         batch: int | None = None, expect: Expect = Expect()) -> list[Breach]:
     """A head returns one tensor: the declared feature channels at the finest level's size."""
-    return _declared_breaches(spec, {"features": result}, reference_hw, context, batch)
+    return _declared_breaches(spec, {"features": result}, reference_hw, context, batch, expect)
 
 
 def _declared_breaches(spec: OutputSpec, outputs: dict[str, Any], reference_hw: Size, context: str,
-                       batch: int | None) -> list[Breach]:
+                       batch: int | None, expect: Expect) -> list[Breach]:
     breaches = []
     for port, port_spec in declared_outputs(spec).items():
         if port in outputs:
-            breaches += tensor_breaches(port, port_spec, outputs[port], reference_hw, context, batch)
+            breaches += tensor_breaches(port, port_spec, outputs[port], reference_hw, context, batch, expect)
     return breaches
 
 
@@ -191,7 +248,7 @@ RUNTIME_PROMISES: dict[str, Callable[..., list[Breach]]] = {
 
 
 def output_breaches(kind: str, spec: OutputSpec, result: Any, reference_hw: Size, context: str,
-                    batch: int | None = None) -> list[Breach]:
+                    batch: int | None = None, expect: Expect = Expect()) -> list[Breach]:
     """How a forward ``result`` of a plugin of ``kind`` breaks the ``spec`` it declared.
 
     Sizes follow the ceil rule over ``reference_hw`` (the input image for a backbone, the grid

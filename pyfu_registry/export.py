@@ -8,17 +8,18 @@ fallback (``use_camera=False``, or a recipe without a camera) has ``range_image`
 ``lidar_logits`` out. The batch dimension is dynamic; every other dimension is the recipe's.
 
 The file is written to a temporary name beside the target, checked, then renamed: a failed
-export or check leaves an existing file untouched. onnx, onnxscript and onnxruntime come from
-the ``export`` extra and are imported only here.
+export or check leaves an existing file untouched. What the exporter prints goes to a log file
+beside the target (``FILE.onnx.log``), never to the terminal. When the export or the check
+fails, every plugin module is exported alone (dynamic batch, then onnxruntime at another
+batch: :mod:`pyfu_registry.exportable`) so that the error names the plugin at fault and its
+first useful error line. onnx, onnxscript and onnxruntime come from the ``export`` extra and
+are imported only here.
 """
 
 from __future__ import annotations
 
 import os
-import re
-import warnings
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ import torch
 from torch import nn
 
 from .errors import PluginError, PyfuError
+from .exportable import NotExportable, captured_output, check_module, first_useful_line, with_batch
 from .graph.assemble import assemble
 from .graph.modules import PyFuModel
 from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
@@ -153,16 +155,27 @@ def export_onnx(
     input_names, output_names = graph_names(model, use_camera)
     graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
     inputs = example_inputs(plan, input_names, batch)
-    program = _export_program(graph, plan, inputs, output_names, opset, optimize)
+    check_at = check_batch or batch + 1
+    log = export_log(target)
+    log.write_text(f"pyfu export {target}: torch {torch.__version__}, onnxruntime {onnxruntime.__version__}\n")
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     try:
-        program.save(str(tmp), external_data=False)
-        check_at = check_batch or batch + 1
-        diff = max_abs_difference(onnxruntime, tmp, graph, example_inputs(plan, input_names, check_at, seed=1))
+        with captured_output(log):
+            program = _export_program(graph, plan, inputs, output_names, opset, optimize, onnxruntime)
+            program.save(str(tmp), external_data=False)
+            check_inputs = example_inputs(plan, input_names, check_at, seed=1)
+            try:
+                diff = max_abs_difference(onnxruntime, tmp, graph, check_inputs)
+            except ExportError:
+                raise
+            except Exception as error:  # noqa: BLE001 - onnxruntime refuses the file (a pinned batch size)
+                raise _diagnose(graph, plan, tuple(inputs.values()), error, onnxruntime) from None
         if not diff <= tolerance:  # also refuses NaN
             raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
                               f"{tolerance:g}); the file was not written")
         os.replace(tmp, target)
+    except PyfuError as error:
+        raise type(error)(f"{error}\n  the exporter's log: {log}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return ExportReport(
@@ -186,37 +199,30 @@ def _import_onnxruntime() -> Any:
     return onnxruntime
 
 
-@contextmanager
-def _quiet() -> Iterator[None]:
-    """The exporter's progress lines and warnings (training-mode, axis renaming) are noise here."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        yield
+def export_log(target: Path) -> Path:
+    """Where the exporter's own output goes: ``FILE.onnx.log`` beside the file."""
+    return target.with_name(target.name + ".log")
 
 
-def _torch_onnx_export(module: nn.Module, args: tuple[torch.Tensor, ...], input_names: Sequence[str] | None,
-                       output_names: Sequence[str] | None, opset: int | None, optimize: bool,
-                       dynamic_batch: bool) -> Any:
-    dynamic_shapes = None
-    if dynamic_batch and input_names:
-        batch = torch.export.Dim("batch", min=1)
-        dynamic_shapes = tuple({0: batch} for _ in args)
-    with _quiet(), torch.no_grad():
+def _torch_onnx_export(module: nn.Module, args: tuple[torch.Tensor, ...], input_names: Sequence[str],
+                       output_names: Sequence[str], opset: int | None, optimize: bool) -> Any:
+    batch = torch.export.Dim("batch", min=1)
+    with torch.no_grad():
         return torch.onnx.export(
-            module, args, dynamo=True, input_names=list(input_names or []) or None,
-            output_names=list(output_names or []) or None, dynamic_shapes=dynamic_shapes,
-            opset_version=opset, optimize=optimize, verbose=False, external_data=False,
+            module, args, dynamo=True, input_names=list(input_names), output_names=list(output_names),
+            dynamic_shapes=tuple({0: batch} for _ in args), opset_version=opset, optimize=optimize, verbose=False,
+            external_data=False,
         )
 
 
 def _export_program(graph: ExportGraph, plan: GraphPlan, inputs: dict[str, torch.Tensor],
-                    output_names: Sequence[str], opset: int | None, optimize: bool) -> Any:
+                    output_names: Sequence[str], opset: int | None, optimize: bool, onnxruntime: Any) -> Any:
     """The ONNX program; a failure is diagnosed to the plugin (or core module) and operation."""
     args = tuple(inputs.values())
     try:
-        return _torch_onnx_export(graph, args, list(inputs), output_names, opset, optimize, dynamic_batch=True)
+        return _torch_onnx_export(graph, args, list(inputs), output_names, opset, optimize)
     except Exception as error:  # noqa: BLE001 - the exporter raises many kinds; all become one clear message
-        raise _diagnose(graph, plan, args, error) from None
+        raise _diagnose(graph, plan, args, error, onnxruntime) from None
 
 
 def plugin_modules(plan: GraphPlan, model: PyFuModel) -> list[tuple[str, ResolvedPlugin]]:
@@ -232,8 +238,10 @@ def plugin_modules(plan: GraphPlan, model: PyFuModel) -> list[tuple[str, Resolve
     return found
 
 
-def _diagnose(graph: ExportGraph, plan: GraphPlan, args: tuple[torch.Tensor, ...], error: Exception) -> PyfuError:
-    """Export every plugin module alone on the inputs it saw, to name the one that fails."""
+def _diagnose(graph: ExportGraph, plan: GraphPlan, args: tuple[torch.Tensor, ...], error: BaseException,
+              onnxruntime: Any) -> PyfuError:
+    """Check every plugin module alone on the inputs it saw (exported with a dynamic batch at
+    batch 2, run by onnxruntime at batch 3), to name the one that fails and how."""
     model = graph.model
     candidates = [(path, plugin) for path, plugin in plugin_modules(plan, model)
                   if graph.use_camera or path == "lidar_backbone"]
@@ -254,40 +262,22 @@ def _diagnose(graph: ExportGraph, plan: GraphPlan, args: tuple[torch.Tensor, ...
     for path, plugin in candidates:
         if path not in seen:
             continue
+        module = model.get_submodule(path)
         try:
-            _torch_onnx_export(model.get_submodule(path), seen[path], None, None, None, False, dynamic_batch=False)
-        except Exception as plugin_error:  # noqa: BLE001
-            return PluginError(
-                f"{plugin.info.kind} plugin {plugin.info.qualified_name!r} ({plugin.where}) cannot be exported to "
-                f"ONNX: {failing_operation(plugin_error)}")
+            check_module(module, with_batch(seen[path], 2), with_batch(seen[path], 3), onnxruntime)
+        except NotExportable as failure:
+            return PluginError(f"{plugin.info.kind} plugin {plugin.info.qualified_name!r} ({plugin.where}) cannot be "
+                               f"exported to ONNX: {failure} (`pyfu check-plugin {plugin.info.qualified_name}` "
+                               f"runs the same export check)")
+        except Exception:  # noqa: BLE001 - the module alone fails otherwise: not this plugin's export
+            continue
     return ExportError(f"the PyFu model cannot be exported to ONNX (every plugin module exports alone; the "
                        f"failure is in the core modules around them): {failing_operation(error)}")
 
 
-_OP_PATTERNS = (
-    re.compile(r"OpOverload\(op='([\w.]+)', overload='(\w+)'\)"),
-    re.compile(r"target=torch\.ops\.([\w]+\.[\w]+)\.(\w+)"),
-)
-
-
 def failing_operation(error: BaseException) -> str:
-    """The operation an export failure names (``aten.cummax.default``), else the root cause's
-    first line (for ``torch.export`` failures such as data-dependent control flow)."""
-    chain: list[BaseException] = []
-    current: BaseException | None = error
-    while current is not None and current not in chain:
-        chain.append(current)
-        current = current.__cause__ or current.__context__
-    text = "\n".join(str(e) for e in chain)
-    for pattern in _OP_PATTERNS:
-        match = pattern.search(text)
-        if match:
-            return f"no ONNX translation for operation {match.group(1)}.{match.group(2)}"
-    root = chain[-1]
-    lines = [line.strip() for line in str(root).splitlines() if line.strip()]
-    where = next((line for line in lines if line.startswith("Caused by:")), "")
-    first = lines[0] if lines else type(root).__name__
-    return f"{type(root).__name__}: {first}" + (f" ({where})" if where else "")
+    """The one line that says why an export failed (:func:`pyfu_registry.exportable.first_useful_line`)."""
+    return first_useful_line(error)
 
 
 # --------------------------------------------------------------------------- the check

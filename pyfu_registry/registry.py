@@ -25,6 +25,7 @@ from importlib import metadata
 from types import ModuleType
 
 import pluggy
+from pydantic import ValidationError
 
 from . import hookspecs
 from .errors import PluginError
@@ -59,12 +60,14 @@ class PluginInfo:
 
 @dataclass(frozen=True)
 class BrokenPlugin:
-    """An entry point or plugin class that could not be used, and why."""
+    """An entry point or plugin class that could not be used, and why (``plugin``: the plugin's
+    name when the class itself is known, so that a recipe naming it is told why)."""
 
     entry_point: str
     distribution: str
     version: str
     error: str
+    plugin: str = ""
 
     def __str__(self) -> str:
         return f"{self.entry_point} (from {self.distribution} {self.version}): {self.error}"
@@ -179,10 +182,12 @@ class Registry:
                 self._add_class(plugin_class, source, getattr(module, "__name__", str(module)))
 
     def _add_class(self, plugin_class: type, source: Source, module_name: str) -> None:
-        problem = interface_problem(plugin_class)
+        problem = interface_problem(plugin_class) or defaults_problem(plugin_class)
         if problem:
             label = f"{source.entry_point} [{getattr(plugin_class, '__name__', plugin_class)}]"
-            self.broken.append(BrokenPlugin(label, source.distribution, source.version, problem))
+            name = getattr(plugin_class, "name", "")
+            self.broken.append(BrokenPlugin(label, source.distribution, source.version, problem,
+                                            name if isinstance(name, str) else ""))
             return
         info = PluginInfo(plugin_class.kind, plugin_class.name, plugin_class(), source.distribution,
                           source.version, module_name)
@@ -237,7 +242,7 @@ class Registry:
             if info.name == bare and (kind is None or info.kind == kind) and (not dist or info.distribution == dist):
                 return f"{what} {name!r} ({info.kind} from {info.distribution}) is disabled (by {DISABLE_ENV} or --disable-plugin)"
         for broken in self.broken:
-            if broken.entry_point.split(" ")[0] == bare:
+            if bare in (broken.entry_point.split(" ")[0], broken.plugin):
                 return f"{what} {name!r} failed to load: {broken}"
         names = self.names(kind)
         message = f"no {what} named {name!r}"
@@ -330,6 +335,33 @@ def interface_problem(plugin_class: object) -> str:
     if plugin_class.api_version != PLUGIN_API_VERSION:
         return (f"targets plugin API version {plugin_class.api_version}, this pyfu-registry implements "
                 f"version {PLUGIN_API_VERSION}; update the plugin or install a matching pyfu-registry")
+    return ""
+
+
+def defaults_problem(plugin_class: type) -> str:
+    """Why a plugin's default parameters are invalid (empty when they are valid).
+
+    The defaults are validated once, as ``Params()`` would hold them (pydantic itself does not
+    check defaults: ``Field(0, ge=1)`` passes ``Params()``); a field without a default (one a
+    recipe must give, such as a timm model name) is left out, and so are the model's own
+    validators when such a field exists.
+    """
+    params = plugin_class.Params
+    defaults = {name: field.get_default(call_default_factory=True)
+                for name, field in params.model_fields.items() if not field.is_required()}
+    try:
+        params.model_validate(defaults)
+    except ValidationError as error:
+        errors = [e for e in error.errors() if e["type"] != "missing"]
+        if not errors:
+            return ""
+        problems = "; ".join(f"{'.'.join(map(str, e['loc'])) or '<model>'}"
+                             + (f" = {e['input']!r}" if e["loc"] and e["loc"][0] in defaults else "")
+                             + f": {e['msg']}" for e in errors)
+        return (f"{plugin_class.__name__}.Params() defaults are invalid: {problems}; give every field a default "
+                f"that keeps its own bounds")
+    except Exception as error:  # noqa: BLE001 - a validator of the plugin's may raise anything
+        return f"{plugin_class.__name__}.Params() raised {type(error).__name__}: {error}"
     return ""
 
 

@@ -1,11 +1,13 @@
 """The conformance kit: does a plugin's module do what its static side declares?
 
 ``run_checks(plugin)`` builds the plugin with small parameters (its optional
-``conformance_params`` class attribute, or the defaults), feeds it small inputs of two odd
-sizes and runs every check of :data:`CHECKS` that applies to its kind: declared vs actual
-channels, strides and ceil-rule sizes, gradients, eval determinism and batch independence,
-freezing, state_dict round trip, bf16 autocast and the parameter schema. The same checks
-run from ``pyfu check-plugin NAME`` and from ``pytest --pyfu-conformance=DIST``.
+``conformance_params`` class attribute, or the defaults), feeds it small inputs, a batch of
+two at each of two odd sizes (33×67 and 20×50, whose taps are not square), and runs every
+check of :data:`CHECKS` that applies to its kind: declared vs actual channels, strides and
+ceil-rule sizes, output dtype, finite outputs, inputs left alone, gradients, eval
+determinism and batch independence, freezing, state_dict round trip, bf16 autocast,
+export (dynamic batch, onnxruntime) and the parameter schema. The same checks run from
+``pyfu check-plugin NAME`` and from ``pytest --pyfu-conformance=DIST``.
 """
 
 from __future__ import annotations
@@ -19,30 +21,36 @@ from ..errors import PluginError
 from ..interfaces import KINDS, Plugin, PluginParams
 from ..registry import PluginInfo
 from ..specs import Size
-from .checks import CHECKS, Check, PromiseBroken, Subject
+from .checks import CHECKS, Check, CheckSkipped, PromiseBroken, Subject
 from .inputs import REFERENCE_SIZES, default_input_spec, input_summary
 from .report import CheckResult, ConformanceReport
 from .select import select_plugins
 
 __all__ = [
-    "CHECKS", "Check", "CheckResult", "ConformanceReport", "PromiseBroken", "checks_for",
+    "CHECKS", "Check", "CheckResult", "CheckSkipped", "ConformanceReport", "PromiseBroken", "checks_for",
     "make_subject", "run_checks", "select_plugins",
 ]
 
 PluginLike = PluginInfo | Plugin | type[Plugin]
 
 
-def checks_for(kind: str, names: Iterable[str] | None = None) -> list[Check]:
-    """The checks that apply to ``kind``, in order; ``names`` picks some (ValueError if unknown)."""
+def checks_for(kind: str, names: Iterable[str] | None = None, skip: Iterable[str] = ()) -> list[Check]:
+    """The checks that apply to ``kind``, in order; ``names`` picks some, ``skip`` leaves some out
+    (ValueError for a name that is not a check)."""
+    skipped = set(skip)
+    unknown = sorted(skipped - set(CHECKS))
+    if unknown:
+        raise ValueError(f"unknown conformance check {unknown[0]!r}; checks are {', '.join(CHECKS)}")
     if names is None:
-        return [c for c in CHECKS.values() if c.applies_to(kind)]
+        return [c for c in CHECKS.values() if c.applies_to(kind) and c.name not in skipped]
     chosen = []
     for name in names:
         if name not in CHECKS:
             raise ValueError(f"unknown conformance check {name!r}; checks are {', '.join(CHECKS)}")
         if not CHECKS[name].applies_to(kind):
             raise ValueError(f"check {name!r} does not apply to a {kind}")
-        chosen.append(CHECKS[name])
+        if name not in skipped:
+            chosen.append(CHECKS[name])
     return chosen
 
 
@@ -68,17 +76,18 @@ def make_subject(
 
 def run_checks(
     plugin_info_or_plugin: PluginLike, params: Mapping[str, Any] | PluginParams | None = None, *,
-    sizes: Sequence[Size] | None = None, checks: Iterable[str] | None = None,
+    sizes: Sequence[Size] | None = None, checks: Iterable[str] | None = None, skip: Iterable[str] = (),
 ) -> ConformanceReport:
     """Run the conformance checks (all that apply, or the named ``checks``) on one plugin.
 
     ``plugin_info_or_plugin`` is a registry :class:`PluginInfo`, a plugin instance or a plugin
     class; ``params`` default to the plugin's ``conformance_params`` (else its defaults);
-    ``sizes`` are the reference input sizes (default 33×67 and 20×50). A broken promise is a
+    ``sizes`` are the reference input sizes (default 33×67 and 20×50); ``skip`` names checks
+    to leave out (``export`` is the slow one). A broken promise is a
     failed result in the report, never an exception; bad parameters raise :class:`PluginError`.
     """
     subject = make_subject(plugin_info_or_plugin, params, sizes=sizes)
-    results = tuple(check(subject) for check in checks_for(subject.kind, checks))
+    results = tuple(check(subject) for check in checks_for(subject.kind, checks, skip))
     return ConformanceReport(subject.label, subject.kind, subject.params.model_dump(mode="json"), results,
                              input_summary(subject.input_spec, subject.sizes))
 

@@ -116,6 +116,8 @@ class ConformanceItem(pytest.Item):
         except PluginError as error:
             raise ConformanceFailure(str(error)) from None
         result = self.check(subject)
+        if result.skipped:
+            pytest.skip(result.message)
         if not result.passed:
             raise ConformanceFailure("\n".join(filter(None, [result.message, result.detail])))
 

@@ -10,7 +10,8 @@ from typing import Any
 class CheckResult:
     """The outcome of one check: which promise, kept or not, and the numbers when not.
 
-    ``detail`` holds a traceback when the check failed because the plugin raised.
+    ``detail`` holds a traceback when the check failed because the plugin raised; a
+    ``skipped`` check (a missing optional package) counts as passed and says why.
     """
 
     name: str
@@ -18,10 +19,11 @@ class CheckResult:
     message: str
     seconds: float = 0.0
     detail: str = ""
+    skipped: bool = False
 
     def line(self) -> str:
-        """One line for a terminal: ``PASS name  message (0.12 s)``."""
-        status = "PASS" if self.passed else "FAIL"
+        """One line for a terminal: ``PASS name  message (0.12 s)`` (or FAIL, or SKIP)."""
+        status = "SKIP" if self.skipped else "PASS" if self.passed else "FAIL"
         return f"{status}  {self.name:<20} {self.message} ({self.seconds:.2f} s)"
 
 
@@ -51,9 +53,14 @@ class ConformanceReport:
                 return r
         raise KeyError(f"check {name!r} did not run on {self.plugin}; ran: {', '.join(r.name for r in self.results)}")
 
+    @property
+    def skipped(self) -> list[CheckResult]:
+        return [r for r in self.results if r.skipped]
+
     def summary(self) -> str:
-        failed = len(self.failures)
-        return f"{self.plugin}: {len(self.results) - failed} passed, {failed} failed"
+        failed, skipped = len(self.failures), len(self.skipped)
+        return (f"{self.plugin}: {len(self.results) - failed - skipped} passed, {failed} failed"
+                + (f", {skipped} skipped" if skipped else ""))
 
     def __str__(self) -> str:
         lines = [f"{self.kind} {self.plugin} params={self.params}"]

@@ -5,13 +5,17 @@ checkpoints stay as they are) to every plugin module it builds. The guard compar
 module's result with its declared spec through the kind's contract
 (:mod:`pyfu_registry.contracts`) on the first forward and whenever the input size changes
 (``model.guard: first``), on every call (``always``, for debugging) or never (``off``). A
-broken promise raises :class:`ContractBroken` before anything uses the wrong tensors.
+check covers the shapes, the dtype (the input's, or the autocast region's) and, for a finite
+input, finite values. A broken promise raises :class:`ContractBroken` before anything uses
+the wrong tensors. When a loss is not finite, :func:`first_nonfinite` reruns the forward and
+names the plugin module whose output first went non-finite.
 
 Under tracing (``torch.jit.trace``, ``torch.onnx.export``, ``torch.export``, ``torch.compile``,
 ``torch.fx``) the guard does nothing, so exported graphs carry no checks.
 
-:func:`preflight` runs one batch through the whole model without gradient before training,
-so that a fusion block that breaks its promise is found before the lidar stage has trained.
+:func:`preflight` runs one batch of two samples through the whole model without gradient
+before training, so that a fusion block that breaks its promise (also one that shows only at
+batch > 1) is found before the lidar stage has trained.
 """
 
 from __future__ import annotations
@@ -23,11 +27,13 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..contracts import OutputSpec, output_breaches
+from ..contracts import Expect, OutputSpec, output_breaches
 from ..errors import PyfuError
 from ..specs import Size
 
 GUARD_MODES = ("first", "always", "off")
+#: Samples the pre-flight batch holds (two, so that a lie showing only at batch > 1 is seen).
+PREFLIGHT_BATCH = 2
 
 
 class ContractBroken(PyfuError):
@@ -48,6 +54,19 @@ def _shapes(value: Any) -> tuple:
     if isinstance(value, (tuple, list)):
         return tuple(_shapes(v) for v in value)
     return ()
+
+
+def _tensors(value: Any) -> list[torch.Tensor]:
+    """Every tensor in a forward result (tensors, tuples, lists, dicts, nested)."""
+    if isinstance(value, torch.Tensor):
+        return [value]
+    if isinstance(value, Mapping):
+        value = list(value.values())
+    return [t for v in value for t in _tensors(v)] if isinstance(value, (tuple, list)) else []
+
+
+def _first_tensor(args: tuple[Any, ...]) -> Any:
+    return args[0][0] if isinstance(args[0], (list, tuple)) else args[0]
 
 
 def _hw(size: Iterable[int]) -> str:
@@ -74,23 +93,27 @@ class ContractGuard:
     def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
         if self.mode == "off" or tracing():
             return None
-        key = _shapes(args)
+        first = _first_tensor(args)
+        # a new size, dtype or autocast state is a new case (a bf16 run after an fp32 one)
+        key = (_shapes(args), first.dtype, torch.is_autocast_enabled(first.device.type))
         if self.mode == "first" and key in self.checked:
             return None
-        first = args[0][0] if isinstance(args[0], (list, tuple)) else args[0]
         reference = self.reference or tuple(first.shape[-2:])
         context = f"{self.input_name} {_hw(reference)}"
         if self.reference is not None:
             context += f" (input {_hw(first.shape[-2:])})"
-        breaches = output_breaches(self.kind, self.spec, result, reference, context, int(first.shape[0]))
+        breaches = output_breaches(self.kind, self.spec, result, reference, context, int(first.shape[0]),
+                                   Expect.of(args[0]))
         if breaches:
-            lines = "\n".join(f"- {b}" for b in breaches)
-            raise ContractBroken(
-                f"plugin {self.plugin} ({self.kind} at {self.path}) broke its declared output spec at run time:\n"
-                f"{lines}\n  hint: its output_spec and its module's forward disagree; "
-                f"`pyfu check-plugin {self.plugin}` shows every broken promise")
+            raise ContractBroken(self.message("broke its declared output spec at run time", breaches))
         self.checked.add(key)
         return None
+
+    def message(self, what: str, problems: Iterable[object]) -> str:
+        """``plugin NAME (KIND at PATH) WHAT:`` with one line per problem and the check-plugin hint."""
+        lines = "\n".join(f"- {p}" for p in problems)
+        return (f"plugin {self.plugin} ({self.kind} at {self.path}) {what}:\n{lines}\n  hint: its output_spec "
+                f"and its module's forward disagree; `pyfu check-plugin {self.plugin}` shows every broken promise")
 
 
 def attach_guard(module: nn.Module, guard: ContractGuard) -> nn.Module:
@@ -105,6 +128,39 @@ def attach_guard(module: nn.Module, guard: ContractGuard) -> nn.Module:
 def guards(model: nn.Module) -> list[ContractGuard]:
     """The guards attached to the modules of ``model``."""
     return [h for m in model.modules() for h in m._forward_hooks.values() if isinstance(h, ContractGuard)]
+
+
+def first_nonfinite(model: nn.Module, forward: Callable[[], Any]) -> str | None:
+    """Run ``forward`` (a forward of ``model``, e.g. the step whose loss was not finite) again and
+    say which guarded plugin module's output first went non-finite from a finite input (None
+    when every plugin's output stays finite: then the core modules or the loss are at fault)."""
+    found: list[str] = []
+
+    def watch(guard: ContractGuard) -> Callable[..., None]:
+        def hook(_module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
+            if found or not args:
+                return
+            expect = Expect.of(args[0])
+            if not expect.finite:
+                return
+            bad = [t for t in _tensors(result) if t.is_floating_point() and not bool(t.isfinite().all())]
+            if bad:
+                count = sum(int((~t.isfinite()).sum()) for t in bad)
+                found.append(guard.message("gave the first non-finite output, from a finite input",
+                                           [f"{count} of {sum(t.numel() for t in bad)} values are NaN or inf"]))
+        return hook
+
+    handles = [m.register_forward_hook(watch(h)) for m in model.modules()
+               for h in list(m._forward_hooks.values()) if isinstance(h, ContractGuard)]
+    try:
+        with torch.no_grad():
+            forward()
+    except ContractBroken as broken:  # a guard in mode ``always`` saw it first
+        return str(broken)
+    finally:
+        for handle in handles:
+            handle.remove()
+    return found[0] if found else None
 
 
 def preflight(model: nn.Module, batch: Mapping[str, Any]) -> None:
@@ -126,7 +182,8 @@ def preflight(model: nn.Module, batch: Mapping[str, Any]) -> None:
 def preflight_recipe(recipe: Any, stage_names: Sequence[str], build_dataset: Callable[..., Any],
                      collate: Callable[[list], dict], device: torch.device) -> None:
     """Before training: build the recipe's model (no checkpoints) and :func:`preflight` it on the
-    first training sample; the whole graph when a fusion stage runs, else the lidar backbone."""
+    first :data:`PREFLIGHT_BATCH` training samples (fewer if the set is smaller); the whole
+    graph when a fusion stage runs, else the lidar backbone."""
     from .assemble import assemble
     from .validate import validate_recipe
 
@@ -135,7 +192,8 @@ def preflight_recipe(recipe: Any, stage_names: Sequence[str], build_dataset: Cal
     dataset = build_dataset(recipe.data, "train", purpose, None)
     if len(dataset) == 0:
         return
-    batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in collate([dataset[0]]).items()}
+    samples = [dataset[i] for i in range(min(PREFLIGHT_BATCH, len(dataset)))]
+    batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in collate(samples).items()}
     if purpose == "lidar":
         batch = {"range_image": batch["range_image"]}
     preflight(model, batch)

@@ -213,7 +213,7 @@ class StageRunner:
         loss = weighted_cross_entropy(logits, state.stage.target(batch), state.weight_tensor)
         if not torch.isfinite(loss):
             raise PyfuError(f"stage {cfg.name!r}: loss is {loss.item()} at iteration {state.iteration}; "
-                            f"{batch_report(batch)}")
+                            f"{self._nonfinite_culprit(state, batch) or batch_report(batch)}")
         state.optimizer.zero_grad(set_to_none=True)
         state.scaler.scale(loss).backward()
         if cfg.grad_clip:
@@ -226,6 +226,15 @@ class StageRunner:
         state.iteration += 1
         samples = int(inputs[-1].shape[0]) * ctx.world_size
         state.meter.add(float(loss.detach()), samples, *((t1 - t0, t2 - t1) if timed else (None, None)))
+
+    def _nonfinite_culprit(self, state: StageState, batch: dict) -> str | None:
+        """The plugin whose output first went non-finite in this step's forward (frozen parts
+        included), run again; the unwrapped module, so DDP runs no collective on one rank alone."""
+        from ..graph.guard import first_nonfinite
+
+        net = getattr(state.net, "module", state.net)
+        with self.precision.autocast(self.ctx.device):
+            return first_nonfinite(state.stage.model, lambda: net(*state.stage.frozen_inputs(batch)))
 
     def _clock(self, timed: bool) -> float:
         """Now; on CUDA, after the queued work when this step is timed (untimed steps never synchronize)."""
