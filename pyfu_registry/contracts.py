@@ -253,6 +253,7 @@ def output_breaches(kind: str, spec: OutputSpec, result: Any, reference_hw: Size
 
     Sizes follow the ceil rule over ``reference_hw`` (the input image for a backbone, the grid
     the input's strides are relative to for a fusion block or a head); ``context`` says in a
-    message what that grid is (``input 33×67``); ``batch``, when given, is the input batch.
+    message what that grid is (``input 33×67``); ``batch``, when given, is the input batch;
+    ``expect`` adds the dtype and finiteness promises (:meth:`Expect.of` the input).
     """
-    return RUNTIME_PROMISES[kind](spec, result, reference_hw, context, batch)
+    return RUNTIME_PROMISES[kind](spec, result, reference_hw, context, batch, expect)

@@ -14,22 +14,17 @@ from pyfu_registry.graph import build_model, validate_recipe
 from pyfu_registry.graph.guard import ContractBroken, ContractGuard, attach_guard, guards
 from pyfu_registry.recipe import load_recipe
 from pyfu_registry.specs import FeatureSpec
-from thirdparty_packages import FIXTURES, InstalledPackage, activated, pip_install, run_pyfu
+from thirdparty_packages import InstalledPackage, activated, run_pyfu
 from train_fixtures import tiny_recipe_data, tiny_root, write_recipe  # noqa: F401  (fixtures)
 
 DIST = "pyfu-lying-plugins"
-
-
-@pytest.fixture(scope="session")
-def lying_plugins_site(tmp_path_factory: pytest.TempPathFactory) -> InstalledPackage:
-    site = pip_install(FIXTURES / "lying_plugin", tmp_path_factory.mktemp("pyfu-lying-plugins"))
-    return InstalledPackage(DIST, "0.1.0", "pyfu_lying_plugins", site)
+pytest_plugins = ["thirdparty_packages"]
 
 
 def lying_recipe(root: Path, tmp_path: Path, lie: str) -> dict:
     """The tiny three-stage recipe with one liar in it."""
     data = tiny_recipe_data(root, tmp_path / "run")
-    if lie == "shrinking_block":
+    if lie.endswith("_block"):
         data["model"]["fusion"]["levels"][1]["block"] = {"name": lie}
     else:
         data["model"]["lidar_backbone"] = {"name": lie}
@@ -43,6 +38,14 @@ LIES = {
                                                   "got 32 channels 4×32 (stride 4x4 instead of 4x8)"),
     "shrinking_block": ("model.fusion.levels[1].block", "output: declared 8ch@4x8 → 3×4 for crop 10×32 (input 3×4), "
                                                         "got 8 channels 2×2 (stride 5x16 instead of 4x8)"),
+    # beyond shapes (issue 20): dtype, finite values, inputs left alone, sizes, batch > 1
+    "float64_lidar": ("model.lidar_backbone", "pyramid[0]: dtype float64, expected float32 (the input's dtype)"),
+    "nan_block": ("model.fusion.levels[1].block", "output: 16 of 192 values are not finite (NaN or inf) for a "
+                                                  "finite input"),
+    "inplace_block": ("model.fusion.levels[1].block", "modified its input in place:\n- input tensor 0 was written"),
+    "fixed_pool_lidar": ("model.lidar_backbone", "pyramid[2]: declared 32ch@8x16 → 2×8 for range image 16×128, "
+                                                 "got 32 channels 5×5"),
+    "batch_one_block": ("model.fusion.levels[1].block", "output: batch of 2 in, batch of 1 out"),  # the pre-flight's 2
 }
 
 
@@ -59,6 +62,19 @@ def test_pyfu_train_stops_a_lying_plugin_before_any_stage_trains(lie: str, lying
     assert f"plugin {DIST}:{lie} " in done.stderr and recipe_path in done.stderr
     assert numbers in done.stderr, done.stderr
     assert not list((tmp_path / "run").rglob("checkpoint.pt"))  # nothing trained on the wrong tensors
+
+
+def test_a_loss_gone_nan_names_the_plugin_whose_output_went_non_finite_first(
+        lying_plugins_site: InstalledPackage, tiny_root: Path, tmp_path: Path) -> None:
+    # late_nan_block passes the pre-flight (its first forward) and yields NaN from then on
+    path = write_recipe(tmp_path / "liar.yaml", lying_recipe(tiny_root, tmp_path, "late_nan_block"))
+    done = run_pyfu("train", str(path), packages=(lying_plugins_site,))
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert "Traceback" not in done.stderr
+    assert "stage 'fusion': loss is nan at iteration 0" in done.stderr, done.stderr
+    assert (f"plugin {DIST}:late_nan_block (fusion_block at model.fusion.levels[1].block) gave the first non-finite "
+            f"output, from a finite input" in done.stderr), done.stderr
+    assert "lower the learning rate" not in done.stderr
 
 
 def test_the_guard_also_catches_the_lie_at_the_plugins_first_forward(lying_plugins_site: InstalledPackage,

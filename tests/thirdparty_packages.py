@@ -91,6 +91,13 @@ def conflicting_plugins_site(tmp_path_factory: pytest.TempPathFactory) -> Instal
     return InstalledPackage("pyfu-conflicting-plugins", "0.2.0", "pyfu_conflicting_plugins", site)
 
 
+@pytest.fixture(scope="session")
+def lying_plugins_site(tmp_path_factory: pytest.TempPathFactory) -> InstalledPackage:
+    """``pyfu-lying-plugins``: plugins that break their promises, each in one way."""
+    site = pip_install(FIXTURES / "lying_plugin", tmp_path_factory.mktemp("pyfu-lying-plugins"))
+    return InstalledPackage("pyfu-lying-plugins", "0.1.0", "pyfu_lying_plugins", site)
+
+
 @contextmanager
 def activated(*packages: InstalledPackage) -> Iterator[None]:
     """Within the block ``packages`` are installed for this process: on sys.path, registry fresh."""

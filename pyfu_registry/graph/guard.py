@@ -89,15 +89,33 @@ class ContractGuard:
     reference: Size | None = None
     input_name: str = "input"
     checked: set[tuple] = field(default_factory=set)
+    _versions: list[int] | None = field(default=None, repr=False)
 
-    def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
-        if self.mode == "off" or tracing():
+    def key(self, args: tuple[Any, ...]) -> tuple | None:
+        """The case of a call (a new size, dtype or autocast state is a new one); None when the
+        guard does not check this call."""
+        if self.mode == "off" or tracing() or not args:
             return None
         first = _first_tensor(args)
-        # a new size, dtype or autocast state is a new case (a bf16 run after an fp32 one)
         key = (_shapes(args), first.dtype, torch.is_autocast_enabled(first.device.type))
-        if self.mode == "first" and key in self.checked:
+        return None if self.mode == "first" and key in self.checked else key
+
+    def before(self, module: nn.Module, args: tuple[Any, ...]) -> None:
+        """Forward pre-hook: the inputs' version counters, to see an in-place change afterwards."""
+        self._versions = [t._version for t in _tensors(args)] if self.key(args) is not None else None
+
+    def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
+        key = self.key(args)
+        if key is None:
             return None
+        first = _first_tensor(args)
+        versions, self._versions = self._versions, None
+        changed = [i for i, (t, v) in enumerate(zip(_tensors(args), versions or ())) if t._version != v]
+        if changed:
+            raise ContractBroken(self.message(
+                "modified its input in place", [f"input tensor {i} was written during forward" for i in changed],
+                "the engine feeds one tensor to several modules, and autograd needs it unchanged: compute into "
+                "new tensors (y = x * s, not x.mul_(s))"))
         reference = self.reference or tuple(first.shape[-2:])
         context = f"{self.input_name} {_hw(reference)}"
         if self.reference is not None:
@@ -109,11 +127,12 @@ class ContractGuard:
         self.checked.add(key)
         return None
 
-    def message(self, what: str, problems: Iterable[object]) -> str:
+    def message(self, what: str, problems: Iterable[object],
+                hint: str = "its output_spec and its module's forward disagree") -> str:
         """``plugin NAME (KIND at PATH) WHAT:`` with one line per problem and the check-plugin hint."""
         lines = "\n".join(f"- {p}" for p in problems)
-        return (f"plugin {self.plugin} ({self.kind} at {self.path}) {what}:\n{lines}\n  hint: its output_spec "
-                f"and its module's forward disagree; `pyfu check-plugin {self.plugin}` shows every broken promise")
+        return (f"plugin {self.plugin} ({self.kind} at {self.path}) {what}:\n{lines}\n  hint: {hint}; "
+                f"`pyfu check-plugin {self.plugin}` shows every broken promise")
 
 
 def attach_guard(module: nn.Module, guard: ContractGuard) -> nn.Module:
@@ -121,6 +140,7 @@ def attach_guard(module: nn.Module, guard: ContractGuard) -> nn.Module:
     if guard.mode not in GUARD_MODES:
         raise ValueError(f"guard mode must be one of {GUARD_MODES}, got {guard.mode!r}")
     if guard.mode != "off":
+        module.register_forward_pre_hook(guard.before)
         module.register_forward_hook(guard)
     return module
 
