@@ -157,4 +157,5 @@ def test_an_unexportable_plugin_is_named_with_its_operation(tmp_path) -> None:
         export_onnx(recipe, tmp_path / "bad.onnx", optimize=False, registry=registry)
     message = str(caught.value)
     assert "cummax_rv" in message and "model.lidar_backbone" in message and "aten.cummax" in message
-    assert not list(tmp_path.iterdir())
+    assert f"the exporter's log: {tmp_path / 'bad.onnx.log'}" in message  # torch's own output went there
+    assert [p.name for p in tmp_path.iterdir()] == ["bad.onnx.log"]  # no ONNX file, not even a temporary one

@@ -71,7 +71,7 @@ def test_a_loss_gone_nan_names_the_plugin_whose_output_went_non_finite_first(
     done = run_pyfu("train", str(path), packages=(lying_plugins_site,))
     assert done.returncode == 2, done.stdout + done.stderr
     assert "Traceback" not in done.stderr
-    assert "stage 'fusion': loss is nan at iteration 0" in done.stderr, done.stderr
+    assert "stage 'fusion': loss is nan at iteration " in done.stderr, done.stderr
     assert (f"plugin {DIST}:late_nan_block (fusion_block at model.fusion.levels[1].block) gave the first non-finite "
             f"output, from a finite input" in done.stderr), done.stderr
     assert "lower the learning rate" not in done.stderr

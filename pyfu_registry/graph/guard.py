@@ -167,7 +167,9 @@ def first_nonfinite(model: nn.Module, forward: Callable[[], Any]) -> str | None:
             if bad:
                 count = sum(int((~t.isfinite()).sum()) for t in bad)
                 found.append(guard.message("gave the first non-finite output, from a finite input",
-                                           [f"{count} of {sum(t.numel() for t in bad)} values are NaN or inf"]))
+                                           [f"{count} of {sum(t.numel() for t in bad)} values are NaN or inf"],
+                                           "a division, log or sqrt without an epsilon, or an overflow, in its "
+                                           "forward"))
         return hook
 
     handles = [m.register_forward_hook(watch(h)) for m in model.modules()
