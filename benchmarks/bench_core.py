@@ -61,8 +61,9 @@ def hand_wired_forward(model: PyFuModel, range_image, camera_image, mapping):
 
 
 def guard_seconds_per_forward(model: PyFuModel, inputs: tuple, repeats: int) -> tuple[int, float]:
-    """The guards' own time in one forward after the first: each guard called on the very
-    arguments and result it saw (a direct measure, unlike the difference of two noisy forwards)."""
+    """The guards' own time in one forward after the first: each guard called (its pre-hook, where
+    it has one, then its hook) on the very arguments and result it saw (a direct measure, unlike
+    the difference of two noisy forwards)."""
     calls: list[tuple[ContractGuard, torch.nn.Module, tuple, object]] = []
     hooks = []
     for module in model.modules():
@@ -75,6 +76,9 @@ def guard_seconds_per_forward(model: PyFuModel, inputs: tuple, repeats: int) -> 
 
     def all_guards() -> None:
         for guard, module, args, result in calls:
+            before = getattr(guard, "before", None)  # the input-version pre-hook (none before issue 20)
+            if before is not None:
+                before(module, args)
             guard(module, args, result)
 
     return len(calls), median_time(all_guards, repeats * 10)

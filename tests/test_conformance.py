@@ -27,10 +27,22 @@ pytest_plugins = ["pytester", "thirdparty_packages"]
 
 @pytest.mark.parametrize("info", get_registry().all(), ids=lambda i: i.qualified_name)
 def test_every_installed_plugin_conforms(info: PluginInfo) -> None:
-    report = run_checks(info)  # with the plugin's conformance_params, else its defaults
+    report = run_checks(info, skip=["export"])  # with the plugin's conformance_params, else its defaults
     assert report.passed, str(report)
     kind_checks = {"backbone_features"} if info.kind.endswith("backbone") else set()
-    assert {r.name for r in report.results} == set(CHECKS) - {"backbone_features"} | kind_checks
+    assert {r.name for r in report.results} == set(CHECKS) - {"backbone_features", "export"} | kind_checks
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("info", get_registry().all(), ids=lambda i: i.qualified_name)
+def test_every_installed_plugin_exports(info: PluginInfo) -> None:
+    report = run_checks(info, checks=["export"])  # seconds to tens of seconds each: the ONNX conversion
+    assert report.passed, str(report)
+
+
+def fast(plugin: Any, *args: Any, **options: Any) -> ConformanceReport:
+    """Every check but the slow ``export`` (which its own tests and the one above run)."""
+    return run_checks(plugin, *args, skip=["export"], **options)
 
 
 # -- deliberately broken plugins -------------------------------------------------------
@@ -232,7 +244,7 @@ def test_a_correct_plugin_passes_every_check() -> None:
 
 
 def test_wrong_declared_stride_fails_output_shapes_with_the_numbers() -> None:
-    report = run_checks(WrongStrideLidar)
+    report = fast(WrongStrideLidar)
     failures = failing(report)
     assert set(failures) == SHAPES
     assert ("pyramid[2]: declared 32ch@8x16 → 5×5 for input 33×67, got 32 channels 5×9" in failures["output_shapes"])
@@ -240,17 +252,17 @@ def test_wrong_declared_stride_fails_output_shapes_with_the_numbers() -> None:
 
 
 def test_floor_instead_of_ceil_fails_on_odd_sizes() -> None:
-    failures = failing(run_checks(FloorFusion))
+    failures = failing(fast(FloorFusion))
     assert "output_shapes" in failures
     assert "output: declared 16ch@2x4 → 17×17 for input 17×17, got 16 channels 16×16" in failures["output_shapes"]
     assert "10×13 for input 10×13, got 16 channels 10×12" in failures["output_shapes"]
 
 
 def test_missing_taps_and_a_plain_tuple_fail_backbone_features() -> None:
-    two = failing(run_checks(TwoTapLidar))
+    two = failing(fast(TwoTapLidar))
     assert "backbone_features" in two and "pyramid: declared 3 taps, got 2" in two["backbone_features"]
     assert "pyramid: declared 3 taps, got 2" in two["output_shapes"]
-    plain = failing(run_checks(PlainTupleLidar))
+    plain = failing(fast(PlainTupleLidar))
     assert set(plain) == {"backbone_features"}, plain
     assert "forward returned tuple" in plain["backbone_features"]
 
@@ -275,7 +287,7 @@ SHAPES = {"output_shapes", "bf16_autocast"}
     (HalfStrideSpec, "static_spec", ["output: declared 16ch@1x1 for input 24ch@2x4 → 16 channels"], SHAPES),
 ])
 def test_a_broken_promise_fails_its_own_check(plugin: type, check: str, fragments: list[str], also: set[str]) -> None:
-    failures = failing(run_checks(plugin))
+    failures = failing(fast(plugin))
     assert check in failures, failures
     for fragment in fragments:
         assert fragment in failures[check]
@@ -297,7 +309,7 @@ class Exploding(GoodFusion):
 
 
 def test_a_raising_plugin_fails_each_runtime_check_with_the_error() -> None:
-    report = run_checks(Exploding)
+    report = fast(Exploding)
     assert {"params_schema", "static_spec"} <= {r.name for r in report.results if r.passed}
     for result in report.failures:
         assert "raised RuntimeError: CUDA required" in result.message
@@ -306,7 +318,7 @@ def test_a_raising_plugin_fails_each_runtime_check_with_the_error() -> None:
 
 def test_run_checks_takes_info_class_or_instance_params_sizes_and_names() -> None:
     info = get_registry().get("fusion_block", "irb")
-    assert run_checks(info).plugin == "pyfu-registry:irb"
+    assert fast(info).plugin == "pyfu-registry:irb"
     report = run_checks(GoodFusion(), {"width": 3}, sizes=[(7, 9)], checks=["output_shapes", "gradients"])
     assert report.params == {"width": 3} and [r.name for r in report.results] == ["output_shapes", "gradients"]
     assert "input 4×3" in report.result("output_shapes").message  # 7×9 at stride (2, 4)
@@ -321,13 +333,13 @@ def test_run_checks_takes_info_class_or_instance_params_sizes_and_names() -> Non
 
 
 def test_report_is_json_ready_and_prints_one_line_per_check() -> None:
-    report = run_checks(UnusedLayerFusion)
+    report = fast(UnusedLayerFusion)
     data = json.loads(json.dumps(report.to_dict()))
     assert data["passed"] is False and data["kind"] == "fusion_block"
     lines = str(report).splitlines()
     assert len(lines) == len(report.results) + 2
     assert any(line.startswith("FAIL  gradients") for line in lines)
-    assert lines[-1] == "unused_layer_fusion: 8 passed, 1 failed"
+    assert lines[-1] == "unused_layer_fusion: 11 passed, 1 failed"
 
 
 def test_the_global_rng_is_untouched() -> None:
@@ -353,15 +365,16 @@ def test_check_plugin_cli_exit_codes(monkeypatch: pytest.MonkeyPatch, capsys: py
     registry.register_module(_module(GoodFusion, UnusedLayerFusion), Source("test = test", "test-dist", "1.0"))
     monkeypatch.setattr("pyfu_registry.cli.check_cmd.get_registry", lambda: registry)
 
-    assert main(["check-plugin", "good_fusion"]) == 0
+    assert main(["check-plugin", "good_fusion", "--skip", "export"]) == 0
     out = capsys.readouterr().out
-    assert out.count("PASS") == 9 and "test-dist:good_fusion 1.0" in out
+    assert out.count("PASS") == 12 and "test-dist:good_fusion 1.0" in out
 
-    assert main(["check-plugin", "test-dist:unused_layer_fusion", "--params", '{"width": 4}']) == 1
+    assert main(["check-plugin", "test-dist:unused_layer_fusion", "--params", '{"width": 4}', "--skip", "export"]) == 1
     out = capsys.readouterr().out
-    assert "FAIL  gradients" in out and "forgotten.weight" in out and "8 passed, 1 failed" in out
+    assert "FAIL  gradients" in out and "forgotten.weight" in out and "11 passed, 1 failed" in out
+    assert 'params: {"width": 4}' in out
 
-    assert main(["check-plugin", "unused_layer_fusion", "--json"]) == 1
+    assert main(["check-plugin", "unused_layer_fusion", "--json", "--skip", "export"]) == 1
     assert json.loads(capsys.readouterr().out)["results"][0]["name"] == "params_schema"
 
     assert main(["check-plugin", "good_fusoin"]) == 2
@@ -372,6 +385,8 @@ def test_check_plugin_cli_exit_codes(monkeypatch: pytest.MonkeyPatch, capsys: py
     assert "test-dist:good_fusion: invalid parameters" in capsys.readouterr().err
     assert main(["check-plugin", "good_fusion", "--kind", "head"]) == 2
     assert "no head named 'good_fusion'" in capsys.readouterr().err
+    assert main(["check-plugin", "good_fusion", "--skip", "speed"]) == 2
+    assert "--skip: unknown conformance check 'speed'" in capsys.readouterr().err
 
 
 # -- the pytest plugin -----------------------------------------------------------------
@@ -385,10 +400,14 @@ def test_option_generates_one_item_per_plugin_and_check(pytester: pytest.Pyteste
     result = pytester.runpytest("-p", "no:cacheprovider", "--pyfu-conformance=irb,pyfu-registry:brb_bb",
                                 "--collect-only", "-q")
     lines = [line for line in result.outlines if line.startswith("pyfu-conformance::")]
-    assert len(lines) == 2 * 9
+    assert len(lines) == 2 * 13
     assert "pyfu-conformance::pyfu-registry:irb::gradients" in lines
+    assert "pyfu-conformance::pyfu-registry:irb::export" in lines
     result = pytester.runpytest("-p", "no:cacheprovider", "--pyfu-conformance=irb", "-k", "freeze or static_spec")
-    result.assert_outcomes(passed=2, deselected=7)
+    result.assert_outcomes(passed=2, deselected=11)
+    result = pytester.runpytest("-p", "no:cacheprovider", "--pyfu-conformance=irb", "--pyfu-conformance-skip=export",
+                                "--collect-only", "-q")
+    assert len([line for line in result.outlines if line.startswith("pyfu-conformance::")]) == 12
 
 
 def test_unknown_selection_is_a_usage_error(pytester: pytest.Pytester) -> None:
@@ -413,7 +432,7 @@ def test_the_fixture_fails_a_test_with_the_report(pytester: pytest.Pytester) -> 
             assert pyfu_conformance("irb", {"repeats": 2}, checks=["output_shapes"]).passed
 
         def test_mine(pyfu_conformance):
-            pyfu_conformance(Shrinking)
+            pyfu_conformance(Shrinking, skip=["export"])
         """
     )
     result = pytester.runpytest("-p", "no:cacheprovider")
@@ -425,8 +444,9 @@ def test_pytest_conformance_on_the_installed_distribution(example_plugins_site: 
                                                           pytester: pytest.Pytester,
                                                           monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PYTHONPATH", str(example_plugins_site.site))
-    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--pyfu-conformance=pyfu-example-plugins")
-    result.assert_outcomes(passed=28)  # tiny_lidar 10 checks, tiny_fusion 9, tiny_head 9
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--pyfu-conformance=pyfu-example-plugins",
+                                           "--pyfu-conformance-skip=export")
+    result.assert_outcomes(passed=37)  # tiny_lidar 13 checks, tiny_fusion 12, tiny_head 12
 
 
 def test_pytest_conformance_reports_broken_entry_points(example_plugins_site: InstalledPackage,
@@ -435,9 +455,10 @@ def test_pytest_conformance_reports_broken_entry_points(example_plugins_site: In
                                                         monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("PYTHONPATH", str(conflicting_plugins_site.site))
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-q",
-                                           "--pyfu-conformance=pyfu-conflicting-plugins")
+                                           "--pyfu-conformance=pyfu-conflicting-plugins",
+                                           "--pyfu-conformance-skip=export")
     # its irb conforms but is shadowed by the built-in irb (issue 8: the kit reports the name conflict);
     # broken and future_lidar do not load
-    result.assert_outcomes(passed=9, failed=3)
+    result.assert_outcomes(passed=12, failed=3)
     result.stdout.fnmatch_lines(["*pyfu_missing_dependency*", "*targets plugin API version 99*"], consecutive=False)
     result.stdout.fnmatch_lines(["*shadowed by the built-in pyfu-registry:irb*"], consecutive=False)

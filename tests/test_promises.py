@@ -191,3 +191,15 @@ def test_pyfu_export_names_the_plugin_that_pins_the_batch(lying_plugins_site: In
             f"torch.export with a dynamic batch: the batch dimension is not dynamic") in done.stderr, done.stderr
     assert f"the exporter's log: {out}.log" in done.stderr and len(done.stderr.splitlines()) <= 6, done.stderr
     assert not out.exists() and (tmp_path / "pinned.onnx.log").stat().st_size > 0
+
+
+# -- docs gaps found on the way ---------------------------------------------------------------
+def test_a_late_fusion_block_problem_is_reported_once() -> None:
+    from pyfu_registry.errors import RecipeError
+    from pyfu_registry.graph import validate_recipe
+    from pyfu_registry.recipe import load_recipe
+
+    recipe = load_recipe(ROOT / "recipes" / "demo_cpu.yaml", ["model.late_fusion.block={name: irb, params: {x: 1}}"])
+    with pytest.raises(RecipeError) as caught:
+        validate_recipe(recipe)  # both late-fusion modules resolve the one block
+    assert [p.path for p in caught.value.problems] == ["model.late_fusion.block.params.x"]

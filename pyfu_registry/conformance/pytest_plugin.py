@@ -3,7 +3,7 @@
 ``pytest --pyfu-conformance=SELECTION`` adds one test per (plugin, check) to the session,
 under a ``pyfu-conformance`` node, next to whatever else pytest collects. SELECTION is
 ``all``, or comma-separated distribution names (every plugin of that distribution, and its
-broken entry points as failures), plugin names, or ``dist:name``. Without the option the
+broken entry points as failures), plugin names, or ``dist:name``; ``--pyfu-conformance-skip=export`` leaves checks out. Without the option the
 plugin adds nothing. The ``pyfu_conformance`` fixture runs the checks from an author's own
 test::
 
@@ -27,6 +27,7 @@ from .checks import Check, Subject
 from .select import Selection
 
 OPTION = "--pyfu-conformance"
+SKIP_OPTION = "--pyfu-conformance-skip"
 SUITE = "pyfu-conformance"
 MARKER = "pyfu_conformance"
 
@@ -37,6 +38,10 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         OPTION, dest="pyfu_conformance", default=None, metavar="SELECTION",
         help="run the pyfu conformance checks, one test per (plugin, check), on 'all' installed plugins, "
              "on the plugins of comma-separated distributions, or on plugin names / dist:name",
+    )
+    group.addoption(
+        SKIP_OPTION, dest="pyfu_conformance_skip", default="", metavar="CHECKS",
+        help="comma-separated conformance checks to leave out, e.g. 'export' (the slowest)",
     )
 
 
@@ -93,7 +98,12 @@ class PluginChecks(pytest.Collector):
         return self._subject
 
     def collect(self) -> list[pytest.Item]:
-        return [ConformanceItem.from_parent(self, name=c.name, check=c) for c in checks_for(self.info.kind)]
+        skip = [n.strip() for n in self.config.getoption("pyfu_conformance_skip").split(",") if n.strip()]
+        try:
+            chosen = checks_for(self.info.kind, skip=skip)
+        except ValueError as error:
+            raise pytest.UsageError(f"{SKIP_OPTION}: {error}") from None
+        return [ConformanceItem.from_parent(self, name=c.name, check=c) for c in chosen]
 
 
 class ConformanceFailure(Exception):

@@ -105,7 +105,10 @@ class _Validator:
         self.problems: list[Problem] = []
 
     def problem(self, path: RecipePath, message: str, hint: str = "") -> None:
-        self.problems.append(Problem(path, message, hint))
+        """Record a problem once (both late-fusion modules resolve the one ``late_fusion.block``)."""
+        problem = Problem(path, message, hint)
+        if problem not in self.problems:
+            self.problems.append(problem)
 
     def resolve(self, kind: str, ref: PluginRef, path: RecipePath) -> ResolvedPlugin | None:
         try:
