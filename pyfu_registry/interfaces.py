@@ -16,6 +16,10 @@ sizes by the ceil rule of :mod:`pyfu_registry.specs`):
   ``B x out x h x w`` (same resolution).
 * ``head``: input a list of fused pyramid tensors (fine to coarse) on the overlap crop;
   forward returns one tensor with the spec's channels at the finest level's resolution.
+
+Every kind, beyond shapes: outputs in the input's dtype (under autocast, the autocast dtype
+or float32), finite for a finite input, and the inputs left unmodified
+(:mod:`pyfu_registry.contracts`).
 """
 
 from __future__ import annotations

@@ -275,7 +275,7 @@ SHAPES = {"output_shapes", "bf16_autocast"}
                                       "forgotten.bias"], set()),
     # a norm that stays in train mode also makes a sample depend on its batch
     (StubbornFusion, "freeze", ["1 submodule(s) are in train mode: 1", "1.running_mean: changed by up to",
-                                "1.num_batches_tracked: [0] → [1]"], {"batch_independent"}),
+                                "1.num_batches_tracked: [0] → [2]"], {"batch_independent"}),
     # randomness in eval mode breaks every comparison of eval outputs
     (DropoutFusion, "eval_deterministic", ["output: two eval forwards of one input differ by up to"],
      {"batch_independent", "state_dict"}),

@@ -28,7 +28,8 @@ def _scaffold(kind: str, name: str, tmp_path: Path) -> tuple[Path, InstalledPack
 def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path) -> None:
     name = f"my_{kind}"
     _, package = _scaffold(kind, name, tmp_path)
-    done = run_pyfu("check-plugin", f"{package.distribution}:{name}", packages=(package,))
+    # export is left out here (seconds per kind); the skeleton's own test below runs it
+    done = run_pyfu("check-plugin", f"{package.distribution}:{name}", "--skip", "export", packages=(package,))
     assert done.returncode == 0, done.stdout + done.stderr
     assert "FAIL" not in done.stdout and f"{package.distribution}:{name}: " in done.stdout
     assert done.stdout.startswith(f"{kind} {package.distribution}:{name} 0.1.0 (pyfu_{name}.{name})"), done.stdout

@@ -150,7 +150,8 @@ def test_pyfu_plugins_doctor_reports_every_problem(example_plugins_site: Install
 def test_check_plugin_cli_on_the_installed_package(example_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
     done = pyfu_cli("check-plugin", "pyfu-example-plugins:tiny_lidar", packages=(example_plugins_site,))
     assert done.returncode == 0, done.stdout + done.stderr
-    assert done.stdout.count("PASS") == 10 and "FAIL" not in done.stdout
+    # all 14 checks, export included (skipped, saying why, without the export extra)
+    assert done.stdout.count("PASS") + done.stdout.count("SKIP  export") == 14 and "FAIL" not in done.stdout
 
 
 # -- the guide cannot rot -------------------------------------------------------------
@@ -177,4 +178,4 @@ def test_guide_fusion_and_head_examples_are_registered_by_class_entry_points(
     for kind, name in (("fusion_block", "tiny_fusion"), ("head", "tiny_head")):
         info = registry.get(kind, f"pyfu-example-plugins:{name}")
         assert info.module == f"pyfu_example_plugins.{name}"
-        assert run_checks(info.plugin).passed
+        assert run_checks(info.plugin, skip=["export"]).passed
