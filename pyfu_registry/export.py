@@ -166,7 +166,7 @@ def export_onnx(
             check_inputs = example_inputs(plan, input_names, check_at, seed=1)
             try:
                 diff = max_abs_difference(onnxruntime, tmp, graph, check_inputs)
-            except ExportError:
+            except PyfuError:  # a guard's broken promise, or a clear export error: already named
                 raise
             except Exception as error:  # noqa: BLE001 - onnxruntime refuses the file (a pinned batch size)
                 raise _diagnose(graph, plan, tuple(inputs.values()), error, onnxruntime) from None
