@@ -80,18 +80,17 @@ def test_a_default_that_breaks_its_bound_is_a_broken_plugin(lying_plugins: Insta
     assert registry.find("fixed_pool_lidar")  # the rest of the distribution loads
 
 
-def test_doctor_and_recipe_validate_say_why(lying_plugins_site: InstalledPackage, pyfu_cli: PyfuCli,
-                                            tmp_path: Path) -> None:
+def test_doctor_and_recipe_validate_say_why(lying_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
     doctor = pyfu_cli("plugins", "doctor", packages=(lying_plugins_site,))
     assert doctor.returncode == 1
     assert "ZeroDepthLidar.Params() defaults are invalid: depth = 0: Input should be greater than or equal to 1" \
         in doctor.stdout + doctor.stderr
-    recipe = tmp_path / "zero.yaml"
-    recipe.write_text((ROOT / "recipes" / "demo_lidar_only.yaml").read_text())
-    done = pyfu_cli("recipe", "validate", str(recipe), "--set", "model.lidar_backbone.name=zero_depth_lidar",
-                    "--set", "model.lidar_backbone.params={}", packages=(lying_plugins_site,), cwd=ROOT)
+    done = pyfu_cli("recipe", "validate", str(ROOT / "recipes" / "demo_lidar_only.yaml"), "--set",
+                    "model.lidar_backbone={name: zero_depth_lidar}", packages=(lying_plugins_site,))
     assert done.returncode == 2, done.stdout + done.stderr
-    assert "zero_depth_lidar" in done.stderr and "depth = 0" in done.stderr and "Traceback" not in done.stderr
+    assert ("model.lidar_backbone.name: lidar_backbone 'zero_depth_lidar' failed to load: bad_defaults = "
+            "pyfu_lying_plugins.bad_defaults [ZeroDepthLidar]") in done.stderr, done.stderr
+    assert "depth = 0: Input should be greater than or equal to 1" in done.stderr and "Traceback" not in done.stderr
 
 
 # -- the guard's dtype and finiteness ---------------------------------------------------------
