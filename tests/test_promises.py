@@ -202,3 +202,16 @@ def test_a_late_fusion_block_problem_is_reported_once() -> None:
     with pytest.raises(RecipeError) as caught:
         validate_recipe(recipe)  # both late-fusion modules resolve the one block
     assert [p.path for p in caught.value.problems] == ["model.late_fusion.block.params.x"]
+
+
+class Halving(nn.Module):
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.mul_(0.5)
+
+
+def test_the_guard_refuses_an_input_written_in_place_and_runs_under_inference_mode() -> None:
+    with pytest.raises(ContractBroken, match=r"test:scale .* modified its input in place:\n- input tensor 0 was "
+                                             r"written during forward"):
+        guarded(Halving())(torch.randn(1, 4, 5, 7))
+    with torch.inference_mode():  # inference tensors have no version counter: nothing to compare, no error
+        assert guarded(Scale())(torch.randn(1, 4, 5, 7)).shape == (1, 4, 5, 7)

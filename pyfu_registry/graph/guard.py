@@ -65,6 +65,12 @@ def _tensors(value: Any) -> list[torch.Tensor]:
     return [t for v in value for t in _tensors(v)] if isinstance(value, (tuple, list)) else []
 
 
+def _version(tensor: torch.Tensor) -> int | None:
+    """The tensor's version counter (bumped by every in-place write); None for an inference tensor,
+    which has none (under ``torch.inference_mode`` nothing can be checked, nor needs to be for autograd)."""
+    return None if tensor.is_inference() else tensor._version
+
+
 def _first_tensor(args: tuple[Any, ...]) -> Any:
     return args[0][0] if isinstance(args[0], (list, tuple)) else args[0]
 
@@ -102,7 +108,7 @@ class ContractGuard:
 
     def before(self, module: nn.Module, args: tuple[Any, ...]) -> None:
         """Forward pre-hook: the inputs' version counters, to see an in-place change afterwards."""
-        self._versions = [t._version for t in _tensors(args)] if self.key(args) is not None else None
+        self._versions = [_version(t) for t in _tensors(args)] if self.key(args) is not None else None
 
     def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
         key = self.key(args)
@@ -110,7 +116,8 @@ class ContractGuard:
             return None
         first = _first_tensor(args)
         versions, self._versions = self._versions, None
-        changed = [i for i, (t, v) in enumerate(zip(_tensors(args), versions or ())) if t._version != v]
+        changed = [i for i, (t, v) in enumerate(zip(_tensors(args), versions or ()))
+                   if v is not None and _version(t) != v]
         if changed:
             raise ContractBroken(self.message(
                 "modified its input in place", [f"input tensor {i} was written during forward" for i in changed],
