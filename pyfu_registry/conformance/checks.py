@@ -26,9 +26,9 @@ import torch
 from pydantic import ValidationError
 from torch import nn
 
-from ..contracts import (BACKBONE_KINDS, Breach, Expect, InputSpec, declared_outputs, named_outputs, output_breaches,
-                         spec_breaches, value_breaches)
-from ..interfaces import KINDS, Plugin, PluginParams
+from ..contracts import (BACKBONE_KINDS, STATIC_PROMISES, Breach, Expect, InputSpec, declared_outputs, named_outputs,
+                         output_breaches, spec_breaches, value_breaches)
+from ..interfaces import Plugin, PluginParams
 from ..specs import BackboneSpec, FeatureSpec, HeadSpec, Size
 from ..train.freeze import apply_freeze, set_train_mode
 from .inputs import BATCH, describe_input, example_inputs, first_samples, output_tensors
@@ -40,6 +40,8 @@ REPEAT_ATOL = 1e-6
 BATCH_RTOL = 1e-4
 #: The unknown key the schema check feeds in.
 UNKNOWN_OPTION = "no_such_option"
+#: The kinds with a module contract (a kind without a forward, if one is added, has no checks here).
+MODEL_KINDS = tuple(STATIC_PROMISES)
 #: The batch size the export check runs the ONNX model at (the export itself is at BATCH).
 EXPORT_CHECK_BATCH = BATCH + 1
 
@@ -121,7 +123,7 @@ class Check:
     name: str
     promise: str
     run: Callable[[Subject], str]
-    kinds: tuple[str, ...] = KINDS
+    kinds: tuple[str, ...] = MODEL_KINDS
 
     def applies_to(self, kind: str) -> bool:
         return kind in self.kinds
@@ -151,7 +153,7 @@ class Check:
 CHECKS: dict[str, Check] = {}
 
 
-def _check(name: str, promise: str, kinds: Iterable[str] = KINDS) -> Callable[[Callable[[Subject], str]], Callable[[Subject], str]]:
+def _check(name: str, promise: str, kinds: Iterable[str] = MODEL_KINDS) -> Callable[[Callable[[Subject], str]], Callable[[Subject], str]]:
     def register(run: Callable[[Subject], str]) -> Callable[[Subject], str]:
         CHECKS[name] = Check(name, promise, run, tuple(kinds))
         return run
