@@ -18,7 +18,7 @@ keeps in float32), and its values are **finite** whenever the input's are.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Union
 
@@ -54,6 +54,15 @@ class Expect:
 
     def describe(self) -> str:
         return " or ".join(dtype_name(d) for d in self.dtypes or ())
+
+
+def tensors_in(value: Any) -> list[torch.Tensor]:
+    """Every tensor in a forward's arguments or result (tensors, tuples, lists, dicts, nested)."""
+    if isinstance(value, torch.Tensor):
+        return [value]
+    if isinstance(value, Mapping):
+        value = list(value.values())
+    return [t for v in value for t in tensors_in(v)] if isinstance(value, (tuple, list)) else []
 
 
 def dtype_name(dtype: torch.dtype) -> str:

@@ -23,6 +23,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from .contracts import tensors_in
+
 ONNX_MODULES = ("onnx", "onnxscript", "onnxruntime")
 #: Largest |onnxruntime - torch| the module check accepts (float32, small tensors).
 MODULE_TOLERANCE = 1e-3
@@ -90,14 +92,6 @@ def batch_dynamic_shapes(args: tuple[Any, ...]) -> tuple[Any, ...]:
     return tuple(dims(a) for a in args)
 
 
-def _flat(value: Any) -> list[torch.Tensor]:
-    if isinstance(value, torch.Tensor):
-        return [value]
-    if isinstance(value, dict):
-        value = list(value.values())
-    return [t for v in value for t in _flat(v)] if isinstance(value, (list, tuple)) else []
-
-
 def check_module(module: nn.Module, args: tuple[Any, ...], check_args: tuple[Any, ...], onnxruntime: Any,
                  tolerance: float = MODULE_TOLERANCE) -> float:
     """Export ``module`` (eval mode) at ``args`` with a dynamic batch, run the ONNX model with
@@ -118,13 +112,13 @@ def check_module(module: nn.Module, args: tuple[Any, ...], check_args: tuple[Any
     try:
         session = onnxruntime.InferenceSession(onnx_program.model_proto.SerializeToString(),
                                                providers=["CPUExecutionProvider"])
-        feeds = _flat(check_args)
+        feeds = tensors_in(check_args)
         got = session.run(None, {i.name: t.numpy() for i, t in zip(session.get_inputs(), feeds)})
     except Exception as error:  # noqa: BLE001
-        batch = int(_flat(check_args)[0].shape[0])
+        batch = int(tensors_in(check_args)[0].shape[0])
         raise NotExportable(f"onnxruntime at batch {batch}", first_useful_line(error)) from None
     with torch.no_grad():
-        want = _flat(module(*check_args))
+        want = tensors_in(module(*check_args))
     if len(got) != len(want):
         raise NotExportable("onnxruntime", f"the ONNX model has {len(got)} outputs, torch eager {len(want)}")
     diff = max((float((torch.from_numpy(g).double() - w.double()).abs().max()) for g, w in zip(got, want)

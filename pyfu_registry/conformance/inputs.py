@@ -9,12 +9,11 @@ on purpose: a module that floors instead of ceiling is off by one there.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from typing import Any
 
 import torch
 
-from ..contracts import InputSpec
+from ..contracts import InputSpec, tensors_in
 from ..specs import BackboneInput, FeatureSpec, FusionBlockInput, HeadInput, Size, output_size
 
 #: Two reference sizes, both with odd sides; the second is small enough for stride 32.
@@ -85,15 +84,8 @@ def describe_input(input_spec: InputSpec, size: Size) -> str:
     return f"input {_hw(output_size(size, input_specs(input_spec)[0].stride))}"
 
 
-def output_tensors(result: Any) -> list[torch.Tensor]:
-    """Every tensor in a forward result (tensors, tuples, lists, dicts, nested)."""
-    if isinstance(result, torch.Tensor):
-        return [result]
-    if isinstance(result, Mapping):
-        return [t for v in result.values() for t in output_tensors(v)]
-    if isinstance(result, (tuple, list)):
-        return [t for v in result for t in output_tensors(v)]
-    return []
+#: Every tensor in a forward result (tensors, tuples, lists, dicts, nested).
+output_tensors = tensors_in
 
 
 def _hw(size: Size) -> str:

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..contracts import Expect, OutputSpec, output_breaches
+from ..contracts import Expect, OutputSpec, output_breaches, tensors_in
 from ..errors import PyfuError
 from ..specs import Size
 
@@ -54,15 +54,6 @@ def _shapes(value: Any) -> tuple:
     if isinstance(value, (tuple, list)):
         return tuple(_shapes(v) for v in value)
     return ()
-
-
-def _tensors(value: Any) -> list[torch.Tensor]:
-    """Every tensor in a forward result (tensors, tuples, lists, dicts, nested)."""
-    if isinstance(value, torch.Tensor):
-        return [value]
-    if isinstance(value, Mapping):
-        value = list(value.values())
-    return [t for v in value for t in _tensors(v)] if isinstance(value, (tuple, list)) else []
 
 
 def _version(tensor: torch.Tensor) -> int | None:
@@ -108,7 +99,7 @@ class ContractGuard:
 
     def before(self, module: nn.Module, args: tuple[Any, ...]) -> None:
         """Forward pre-hook: the inputs' version counters, to see an in-place change afterwards."""
-        self._versions = [_version(t) for t in _tensors(args)] if self.key(args) is not None else None
+        self._versions = [_version(t) for t in tensors_in(args)] if self.key(args) is not None else None
 
     def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
         key = self.key(args)
@@ -116,7 +107,7 @@ class ContractGuard:
             return None
         first = _first_tensor(args)
         versions, self._versions = self._versions, None
-        changed = [i for i, (t, v) in enumerate(zip(_tensors(args), versions or ()))
+        changed = [i for i, (t, v) in enumerate(zip(tensors_in(args), versions or ()))
                    if v is not None and _version(t) != v]
         if changed:
             raise ContractBroken(self.message(
@@ -170,7 +161,7 @@ def first_nonfinite(model: nn.Module, forward: Callable[[], Any]) -> str | None:
             expect = Expect.of(args[0])
             if not expect.finite:
                 return
-            bad = [t for t in _tensors(result) if t.is_floating_point() and not bool(t.isfinite().all())]
+            bad = [t for t in tensors_in(result) if t.is_floating_point() and not bool(t.isfinite().all())]
             if bad:
                 count = sum(int((~t.isfinite()).sum()) for t in bad)
                 found.append(guard.message("gave the first non-finite output, from a finite input",
