@@ -148,10 +148,12 @@ def test_pyfu_plugins_doctor_reports_every_problem(example_plugins_site: Install
 
 
 def test_check_plugin_cli_on_the_installed_package(example_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
-    done = pyfu_cli("check-plugin", "pyfu-example-plugins:tiny_lidar", packages=(example_plugins_site,))
+    # export (tens of seconds for a backbone on a busy CPU) is left out: test_conformance and the
+    # scaffold's own test run it
+    done = pyfu_cli("check-plugin", "pyfu-example-plugins:tiny_lidar", "--skip", "export",
+                    packages=(example_plugins_site,))
     assert done.returncode == 0, done.stdout + done.stderr
-    # all 14 checks, export included (skipped, saying why, without the export extra)
-    assert done.stdout.count("PASS") + done.stdout.count("SKIP  export") == 14 and "FAIL" not in done.stdout
+    assert done.stdout.count("PASS") == 13 and "FAIL" not in done.stdout
 
 
 # -- the guide cannot rot -------------------------------------------------------------
