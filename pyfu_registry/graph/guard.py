@@ -86,7 +86,7 @@ class ContractGuard:
     reference: Size | None = None
     input_name: str = "input"
     checked: set[tuple] = field(default_factory=set)
-    _versions: list[int] | None = field(default=None, repr=False)
+    _pending: tuple | None = field(default=None, repr=False)
 
     def key(self, args: tuple[Any, ...]) -> tuple | None:
         """The case of a call (a new size, dtype or autocast state is a new one); None when the
@@ -98,15 +98,17 @@ class ContractGuard:
         return None if self.mode == "first" and key in self.checked else key
 
     def before(self, module: nn.Module, args: tuple[Any, ...]) -> None:
-        """Forward pre-hook: the inputs' version counters, to see an in-place change afterwards."""
-        self._versions = [_version(t) for t in tensors_in(args)] if self.key(args) is not None else None
+        """Forward pre-hook: the call's case (worked out once per call) and, when it is checked,
+        the inputs' version counters, to see an in-place change afterwards."""
+        key = self.key(args)
+        self._pending = (key, [_version(t) for t in tensors_in(args)] if key is not None else None)
 
     def __call__(self, module: nn.Module, args: tuple[Any, ...], result: Any) -> None:
-        key = self.key(args)
+        pending, self._pending = self._pending, None
+        key, versions = pending if pending is not None else (self.key(args), None)
         if key is None:
             return None
         first = _first_tensor(args)
-        versions, self._versions = self._versions, None
         changed = [i for i, (t, v) in enumerate(zip(tensors_in(args), versions or ()))
                    if v is not None and _version(t) != v]
         if changed:
