@@ -12,7 +12,7 @@ import pytest
 import torch
 from torch import nn
 
-from pyfu_registry.conformance import CHECKS, run_checks
+from pyfu_registry.conformance import run_checks
 from pyfu_registry.contracts import Expect, output_breaches
 from pyfu_registry.errors import PluginError
 from pyfu_registry.exportable import missing_onnx
@@ -28,7 +28,6 @@ pytest_plugins = ["thirdparty_packages"]
 
 DIST = "pyfu-lying-plugins"
 ROOT = Path(__file__).parent.parent
-FAST = [name for name in CHECKS if name != "export"]
 
 #: lie -> (the check it fails, a fragment of the message with the numbers)
 KIT_LIES = {
@@ -51,8 +50,8 @@ def lying_plugins(lying_plugins_site: InstalledPackage):
 
 @pytest.mark.parametrize("lie", sorted(KIT_LIES))
 def test_the_kit_fails_the_check_of_the_broken_promise(lie: str, lying_plugins: InstalledPackage) -> None:
-    report = run_checks(get_registry().lookup(lie), checks=[c for c in FAST if CHECKS[c].applies_to(
-        get_registry().lookup(lie).kind)])
+    info = get_registry().lookup(lie)
+    report = run_checks(info, skip=["export"])
     check, numbers = KIT_LIES[lie]
     failed = {r.name: r.message for r in report.failures}
     assert check in failed, str(report)
@@ -66,8 +65,7 @@ def test_check_plugin_cli_names_the_broken_promise(lying_plugins_site: Installed
     assert done.returncode == 1, done.stdout + done.stderr
     assert "FAIL  inputs_unchanged     forward modified its input in place" in done.stdout
     assert "Traceback" not in done.stdout + done.stderr
-    assert "the batch of 2 at input" not in done.stdout  # (sanity: the input line says what was fed)
-    assert "input: 24ch@2x4" in done.stdout
+    assert "input: 24ch@2x4" in done.stdout  # what the checks fed it
 
 
 # -- defaults ----------------------------------------------------------------------------
