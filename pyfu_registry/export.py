@@ -30,6 +30,7 @@ from torch import nn
 from .errors import PluginError, PyfuError
 from .exportable import NotExportable, captured_output, check_module, first_useful_line, with_batch
 from .graph.assemble import assemble
+from .graph.guard import ContractBroken
 from .graph.modules import PyFuModel
 from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
 from .recipe.schema import Recipe
@@ -174,8 +175,9 @@ def export_onnx(
             raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
                               f"{tolerance:g}); the file was not written")
         os.replace(tmp, target)
-    except PyfuError as error:
-        raise type(error)(f"{error}\n  the exporter's log: {log}") from None
+    except PyfuError as error:  # the same error, with the log named (a plain message for any other kind)
+        kind = type(error) if type(error) in (PluginError, ExportError, ContractBroken) else ExportError
+        raise kind(f"{error}\n  the exporter's log: {log}") from None
     finally:
         tmp.unlink(missing_ok=True)
     return ExportReport(
