@@ -19,6 +19,10 @@ sizes by the ceil rule of :mod:`pyfu_registry.specs`):
 * ``logger``: no tensors. ``start(params, run)`` gets the stage's parameters and recipe and
   returns a :class:`LoggerSession` that takes scalar metrics per step, the artefacts at the
   end, and is closed last (:mod:`pyfu_registry.train.loggers` calls it on rank 0 only).
+
+Every model kind, beyond shapes: outputs in the input's dtype (under autocast, the autocast dtype
+or float32), finite for a finite input, and the inputs left unmodified
+(:mod:`pyfu_registry.contracts`).
 """
 
 from __future__ import annotations
