@@ -369,7 +369,7 @@ def _module(*classes: type) -> Any:
 def test_check_plugin_cli_exit_codes(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     registry = Registry()
     registry.register_module(_module(GoodFusion, UnusedLayerFusion), Source("test = test", "test-dist", "1.0"))
-    monkeypatch.setattr("pyfu_registry.cli.check_cmd.get_registry", lambda: registry)
+    monkeypatch.setattr("pyfu_registry.registry.get_registry", lambda: registry)  # check_cmd imports it per call
 
     assert main(["check-plugin", "good_fusion", "--skip", "export"]) == 0
     out = capsys.readouterr().out
