@@ -59,7 +59,14 @@ class StudyRunner:
         self.json_path = self.out / "study.json"
 
     def run(self) -> StudyRecord:
-        """Every (seed, variant) not yet finished, in seed order; returns the study's record."""
+        """Every (seed, variant) not yet finished, in seed order, with ``out`` locked against a second
+        study writing it (:mod:`..locks`); returns the study's record."""
+        from ..locks import folder_lock
+
+        with folder_lock(self.out, "study folder (--out)"):
+            return self._run_all()
+
+    def _run_all(self) -> StudyRecord:
         study = self.study
         record = StudyRecord(study.name, str(study.path), list(study.seeds), [v.name for v in study.variants],
                              str(self.store), read_runs(self.json_path))

@@ -14,6 +14,7 @@ import random
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from ..errors import PyfuError
+from ..locks import LockHeld, folder_lock
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
 from . import callbacks as cb
@@ -49,9 +51,6 @@ from .validation import class_names, stage_num_classes, validate_stage
 from .workers import original_errors
 
 ModelFactory = Callable[[Recipe], nn.Module]
-
-#: The former name of :class:`DataSource`, kept while other modules move over.
-DataHooks = DataSource
 
 
 class FrozenModuleChanged(PyfuError):
@@ -149,6 +148,15 @@ class StageRunner:
     # -- run ------------------------------------------------------------------------------------
 
     def run(self) -> StageResult:
+        """In the stage store, hold the entry's lock (waiting for another run training it), then
+        :meth:`run_locked`."""
+        with ExitStack() as stack:
+            if self.in_store:
+                hold_lock(stack, self.ctx, self.dir, f"stage store entry of stage {self.config.name!r}", wait=True)
+            return self.run_locked()
+        raise AssertionError("unreachable")  # pragma: no cover
+
+    def run_locked(self) -> StageResult:
         """Skip (finished), or set up, restore or start, loop, and finish the stage."""
         resumed = own_checkpoint(self.place, resume=self.resume, overwrite=self.overwrite, in_store=self.in_store)
         if resumed is not None and resumed.complete:
@@ -473,6 +481,20 @@ class StageRunner:
 
 # --- entry point -------------------------------------------------------------------------------
 
+def hold_lock(stack: ExitStack, ctx: DistContext, folder: Path, what: str, *, wait: bool = False) -> None:
+    """Rank 0 takes ``folder``'s lock into ``stack`` (:mod:`..locks`); every rank learns whether it
+    could, and raises :class:`LockHeld` if not (rank 0's names the holder)."""
+    refused: PyfuError | None = None
+    if ctx.is_main:
+        try:
+            stack.enter_context(folder_lock(folder, what, wait=wait))
+        except PyfuError as error:
+            refused = error
+    if any_rank(ctx, refused is not None):
+        raise refused or LockHeld(f"rank 0 could not lock {what} {folder}")
+    barrier(ctx)
+
+
 def select_stages(recipe: Recipe, names: Sequence[str] | None) -> list[int]:
     """Indices (recipe order) of the stages to run; all when ``names`` is None."""
     available = [s.name for s in recipe.train.stages]
@@ -507,30 +529,42 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
     work_dir = store if store is not None else Path(out_dir or recipe.train.out_dir)
     ctx = init_distributed(recipe.train.device)
     try:
-        precision = parse_precision(recipe.train.precision, ctx.device)
-        if recipe.train.threads:
-            torch.set_num_threads(recipe.train.threads)
         if ctx.is_main:
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
-        model_factory = model_factory or default_model_factory
-        data = data or DataSource.default()
-        from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
-
-        preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
-                         ctx.device)
-        results = []
-        for index in indices:
-            place = stage_place(recipe, index, work_dir, store, ctx.device.type)
-            runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
-                                 stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
-                                 in_store=store is not None)
-            result = runner.run()
-            results.append(result)
-            if not result.complete:
-                break
-        return results
+        with ExitStack() as stack:
+            if store is None:  # a stage-store entry is locked by the stage that writes it (StageRunner.run)
+                hold_lock(stack, ctx, work_dir, "--out (train.out_dir)")
+            return _train_stages(recipe, indices, work_dir, store, ctx, resume=resume, overwrite=overwrite,
+                                 stop_after=stop_after, model_factory=model_factory, data=data)
+        raise AssertionError("unreachable")  # pragma: no cover
     finally:
         shutdown(ctx)
+
+
+def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Path | None, ctx: DistContext, *,
+                  resume: bool, overwrite: bool, stop_after: int | None, model_factory: ModelFactory | None,
+                  data: DataSource | None) -> list[StageResult]:
+    """The body of :func:`train`, with the output folder locked."""
+    precision = parse_precision(recipe.train.precision, ctx.device)
+    if recipe.train.threads:
+        torch.set_num_threads(recipe.train.threads)
+    model_factory = model_factory or default_model_factory
+    data = data or DataSource.default()
+    from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
+
+    preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
+                     ctx.device)
+    results = []
+    for index in indices:
+        place = stage_place(recipe, index, work_dir, store, ctx.device.type)
+        runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
+                             stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
+                             in_store=store is not None)
+        result = runner.run()
+        results.append(result)
+        if not result.complete:
+            break
+    return results
 
 
 def parse_stage_list(text: str | None) -> list[str] | None:
