@@ -51,14 +51,15 @@ def _report(matrix, names: list[str]) -> dict[str, Any]:
 
 def evaluate(recipe: Recipe, checkpoint: str, *, split: str = "valid", batch_size: int = 4, knn: bool = True,
              max_batches: int | None = None, use_camera: bool = True, data: DataSource | None = None,
-             model_factory=default_model_factory, device: str | None = None, precision: str | None = None) -> dict[str, Any]:
+             model_factory=default_model_factory, device: str | None = None, precision: str | None = None,
+             accept_recipe_change: bool = False) -> dict[str, Any]:
     """mIoU and per-class IoU of ``checkpoint`` on the recipe's ``split`` (see the module docstring)."""
     from .metrics import ConfusionMatrix
 
     data = data or DataSource.default()
     dev = resolve_device(device or recipe.train.device)
     run_precision = inference_precision(precision or recipe.train.precision, dev)
-    loaded = load_trained_model(recipe, checkpoint, dev, model_factory)
+    loaded = load_trained_model(recipe, checkpoint, dev, model_factory, accept_recipe_change=accept_recipe_change)
     crop = recipe.data.overlap.crop()
     k = recipe.model.num_classes
     names = class_names(recipe, k)

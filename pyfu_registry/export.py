@@ -110,7 +110,7 @@ def example_inputs(plan: GraphPlan, names: Sequence[str], batch: int, seed: int 
 
 
 def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None = None,
-               need_fusion: bool = True) -> tuple[GraphPlan, PyFuModel, str]:
+               need_fusion: bool = True, accept_recipe_change: bool = False) -> tuple[GraphPlan, PyFuModel, str]:
     """The recipe's model in eval mode with ``checkpoint`` loaded as ``pyfu eval`` loads it, or
     random weights without one; the plan names the plugins, the label names the weights."""
     plan = validate_recipe(recipe, registry)
@@ -118,7 +118,8 @@ def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None
         return plan, assemble(plan).eval(), "random"
     from .inference import load_trained_model  # the one loading path shared with eval and predict
 
-    loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan))
+    loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan),
+                                accept_recipe_change=accept_recipe_change)
     if need_fusion and loaded.model.fusion_network is not None and not loaded.fused_available:
         raise ExportError(f"checkpoint {checkpoint} holds only {', '.join(loaded.modules)} (stage "
                           f"{loaded.stage or '?'}): no trained fusion network to export; use --no-camera for the "
@@ -136,7 +137,7 @@ def graph_names(model: PyFuModel, use_camera: bool) -> tuple[tuple[str, ...], tu
 def export_onnx(
     recipe: Recipe, out: str | Path, *, checkpoint: str | None = None, use_camera: bool = True, batch: int = 1,
     opset: int | None = None, optimize: bool = True, tolerance: float = DEFAULT_TOLERANCE,
-    check_batch: int | None = None, registry: Registry | None = None,
+    check_batch: int | None = None, registry: Registry | None = None, accept_recipe_change: bool = False,
 ) -> ExportReport:
     """Export ``recipe``'s model to ``out`` (ONNX, dynamic batch), traced at ``batch``, and check
     it with onnxruntime at ``check_batch`` (default ``batch + 1``, so the dynamic batch is
@@ -149,7 +150,8 @@ def export_onnx(
     if not target.parent.is_dir():
         raise ExportError(f"output folder {target.parent} does not exist")
     onnxruntime = _import_onnxruntime()
-    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera)
+    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera,
+                                      accept_recipe_change=accept_recipe_change)
     input_names, output_names = graph_names(model, use_camera)
     graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
     inputs = example_inputs(plan, input_names, batch)

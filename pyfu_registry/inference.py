@@ -53,11 +53,46 @@ class LoadedModel:
     stage: str
 
 
+#: The command-line flag that accepts a recipe differing from the checkpoint's on its geometry.
+ACCEPT_FLAG = "--accept-recipe-change"
+
+
+class RecipeMismatch(PyfuError):
+    """The recipe differs from a checkpoint's recorded recipe on what fixes its model or data geometry."""
+
+
+def check_recipe_matches(recipe: Recipe, payload: dict, checkpoint: str, *, accept: bool = False) -> None:
+    """Refuse (listing the changed paths) a recipe that differs from ``payload``'s recorded recipe on the
+    model and the data geometry, unless ``accept`` (then say so on stderr)."""
+    import sys
+
+    from .train.fingerprint import format_diff, geometry_changes
+
+    recorded = payload.get("recipe")
+    if not isinstance(recorded, dict):
+        changes = [("recipe", "<not recorded>", "<this recipe>")]
+    else:
+        changes = geometry_changes(recorded, recipe, str(payload.get("stage", "fusion")))
+    if not changes:
+        return
+    text = format_diff(changes)
+    if accept:
+        print(f"pyfu: {ACCEPT_FLAG}: the recipe differs from the one checkpoint {checkpoint} was trained with "
+              f"(checkpoint -> recipe):\n{text}", file=sys.stderr)
+        return
+    raise RecipeMismatch(f"checkpoint {checkpoint} was trained with another model or data geometry than this "
+                         f"recipe's; changed, checkpoint -> recipe:\n{text}\nuse the recipe the checkpoint was "
+                         f"trained with, or pass {ACCEPT_FLAG} to use it anyway (results may be wrong)")
+
+
 def load_trained_model(recipe: Recipe, checkpoint: str, device: torch.device,
-                       model_factory: Callable[[Recipe], nn.Module] | None = None) -> LoadedModel:
-    """Build the recipe's model and load ``checkpoint`` (every checkpoint key must fit; parts the
-    checkpoint lacks — e.g. the fusion network of a lidar-stage checkpoint — are reported)."""
+                       model_factory: Callable[[Recipe], nn.Module] | None = None, *,
+                       accept_recipe_change: bool = False) -> LoadedModel:
+    """Build the recipe's model and load ``checkpoint`` (digest verified; the recipe must match the
+    checkpoint's own on model and data geometry, :func:`check_recipe_matches`; every checkpoint key
+    must fit; parts the checkpoint lacks — e.g. the fusion network of a lidar-stage checkpoint — are reported)."""
     payload = load_checkpoint(checkpoint)
+    check_recipe_matches(recipe, payload, str(checkpoint), accept=accept_recipe_change)
     check_finite(payload["model"], f"checkpoint {checkpoint}")
     model = (model_factory or default_model_factory)(recipe)
     info = load_model_state(model, payload["model"], required=("lidar_backbone",), strict=True,

@@ -86,14 +86,15 @@ def camera_picture(scan: ScanPrediction, labels: Any, crop: Crop) -> np.ndarray 
 
 def predict(recipe: Recipe, checkpoint: str, out_dir: str | Path, *, split: str = "valid", pictures: bool = False,
             use_camera: bool = True, max_pictures: int = 8, batch_size: int = 4, max_batches: int | None = None,
-            data: DataSource | None = None, model_factory=default_model_factory, device: str | None = None) -> dict:
+            data: DataSource | None = None, model_factory=default_model_factory, device: str | None = None,
+            accept_recipe_change: bool = False) -> dict:
     """Write prediction label files for every scan of ``split``; returns a summary (also written
     to ``OUT/predictions.json``)."""
     out = prepare_output_dir(out_dir)  # before any work: a file or read-only folder is one clear error
     data = data or DataSource.default()
     dev = resolve_device(device or recipe.train.device)
     precision = inference_precision(recipe.train.precision, dev)
-    loaded = load_trained_model(recipe, checkpoint, dev, model_factory)
+    loaded = load_trained_model(recipe, checkpoint, dev, model_factory, accept_recipe_change=accept_recipe_change)
     crop = recipe.data.overlap.crop()
     labels = _label_config(recipe)
     has_camera = getattr(loaded.model, "camera_backbone", None) is not None and use_camera

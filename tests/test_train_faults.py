@@ -28,7 +28,7 @@ LIDAR = [{"name": "lidar", "iterations": 3, "batch_size": 2, "checkpoint_every":
 
 def _digests(folder: Path) -> dict[str, str]:
     return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(folder.rglob("*")) if p.is_file()}
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name != ".pyfu.lock"}  # the run's lock
 
 
 @pytest.fixture

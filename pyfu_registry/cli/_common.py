@@ -35,6 +35,15 @@ def add_checkpoint_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="valid", choices=["train", "valid"])
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--no-camera", action="store_true", help="run as if the camera were missing (lidar fallback)")
+    add_accept_recipe_change(parser)
+
+
+def add_accept_recipe_change(parser: argparse.ArgumentParser) -> None:
+    """The flag that uses a checkpoint with a recipe of another model or data geometry (eval, predict, export)."""
+    parser.add_argument("--accept-recipe-change", action="store_true",
+                        help="use the checkpoint although the recipe's model or data geometry (range image, camera "
+                        "image, crop) differs from the one it was trained with: results may then be for a geometry "
+                        "the model never saw, and wrong")
 
 
 def recipe_from_args(args: argparse.Namespace) -> Recipe:

@@ -28,7 +28,8 @@ def _eval(args: argparse.Namespace) -> int:
         raise PyfuError("--batch-size and --max-batches must be positive")
     recipe = recipe_from_args(args)
     report = evaluate(recipe, args.checkpoint, split=args.split, batch_size=args.batch_size, knn=not args.no_knn,
-                      max_batches=args.max_batches, use_camera=not args.no_camera)
+                      max_batches=args.max_batches, use_camera=not args.no_camera,
+                      accept_recipe_change=args.accept_recipe_change)
     if args.json:
         print_json(report)
     else:

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from ..errors import PyfuError
-from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+from ._common import add_accept_recipe_change, add_recipe_arguments, format_table, print_json, recipe_from_args
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="checkpoint file or stage folder, loaded as pyfu eval loads it (default: random weights)")
     parser.add_argument("--out", required=True, metavar="FILE.onnx", help="ONNX file to write")
     parser.add_argument("--no-camera", action="store_true", help="export the lidar-only fallback")
+    add_accept_recipe_change(parser)
     parser.add_argument("--batch", type=int, default=1, metavar="N", help="batch size of the traced example (default 1)")
     parser.add_argument("--opset", type=int, metavar="N", help="ONNX opset (default: the exporter's)")
     parser.add_argument("--tolerance", type=float, default=1e-4, metavar="T",
@@ -44,7 +45,8 @@ def _export(args: argparse.Namespace) -> int:
         print("pyfu export: no --checkpoint: exporting RANDOM weights (for shape and deployment checks only)",
               file=sys.stderr)
     report = export_onnx(recipe, args.out, checkpoint=args.checkpoint, use_camera=not args.no_camera,
-                         batch=args.batch, opset=args.opset, optimize=not args.no_optimize, tolerance=args.tolerance)
+                         batch=args.batch, opset=args.opset, optimize=not args.no_optimize, tolerance=args.tolerance,
+                         accept_recipe_change=args.accept_recipe_change)
     if args.json:
         print_json(report.to_payload())
         return 0

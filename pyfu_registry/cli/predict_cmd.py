@@ -29,7 +29,8 @@ def _predict(args: argparse.Namespace) -> int:
         raise PyfuError("--batch-size must be positive and --max-pictures not negative")
     recipe = recipe_from_args(args)
     summary = predict(recipe, args.checkpoint, args.out, split=args.split, pictures=args.pictures,
-                      use_camera=not args.no_camera, max_pictures=args.max_pictures, batch_size=args.batch_size)
+                      use_camera=not args.no_camera, max_pictures=args.max_pictures, batch_size=args.batch_size,
+                      accept_recipe_change=args.accept_recipe_change)
     if args.json:
         print_json(summary)
     else:

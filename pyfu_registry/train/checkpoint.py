@@ -1,4 +1,5 @@
-"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)`` only.
+"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)`` only, and carrying a
+digest of their whole content (every tensor's bytes, every value) verified on every load.
 
 A checkpoint holds tensors and primitive containers only (no pickled objects): the model state
 of the parts a stage hands on, the resolved recipe (plain dict and YAML text), plugin
@@ -9,6 +10,8 @@ every rank (torch, CUDA, numpy, python — as tensors and lists), iteration and 
 from __future__ import annotations
 
 import errno
+import hashlib
+import json
 import os
 import random
 import tempfile
@@ -26,6 +29,9 @@ from .freeze import in_scope, top_level
 
 FORMAT = "pyfu-checkpoint/1"
 FILENAME = "checkpoint.pt"
+
+#: The payload key of the content digest (``sha256:<hex>`` over everything else, :func:`payload_digest`).
+DIGEST_KEY = "digest"
 
 
 class CheckpointError(PyfuError):
@@ -69,10 +75,14 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     except OSError as error:
         raise CheckpointWriteError(f"cannot write checkpoint {path}: {_cause(error)}") from error
     try:
+        content = {k: v for k, v in payload.items() if k != DIGEST_KEY}
+        content["format"] = FORMAT
+        content[DIGEST_KEY] = payload_digest(content)
         with os.fdopen(fd, "wb") as handle:
-            torch.save(dict(payload, format=FORMAT), handle)
+            torch.save(content, handle)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o666 & ~current_umask())  # like any other output, not mkstemp's 0600
         os.replace(tmp, path)
     except (OSError, RuntimeError) as error:  # torch reports a failed write as RuntimeError (inline_container)
         Path(tmp).unlink(missing_ok=True)
@@ -82,6 +92,53 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def current_umask() -> int:
+    """This process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def payload_digest(payload: Mapping[str, Any]) -> str:
+    """SHA-256 over ``payload`` without its digest: keys in order, every value, every tensor's dtype,
+    shape and bytes. A flipped byte anywhere (weights, optimizer, recipe) changes it."""
+    digest = hashlib.sha256()
+    _feed(digest, {k: v for k, v in payload.items() if k != DIGEST_KEY})
+    return "sha256:" + digest.hexdigest()
+
+
+def _feed(digest: Any, value: Any) -> None:
+    if isinstance(value, torch.Tensor):
+        flat = value.detach().to("cpu").contiguous().reshape(-1)
+        digest.update(f"T{flat.dtype}{tuple(value.shape)}|".encode())
+        if flat.numel():
+            digest.update(memoryview(flat.view(torch.uint8).numpy()))
+    elif isinstance(value, dict):
+        digest.update(f"D{len(value)}|".encode())
+        for key in sorted(value, key=lambda k: (type(k).__name__, str(k))):
+            digest.update(f"K{type(key).__name__}:{key!s}|".encode())
+            _feed(digest, value[key])
+    elif isinstance(value, (list, tuple)):
+        digest.update(f"L{len(value)}|".encode())
+        for item in value:
+            _feed(digest, item)
+    else:
+        digest.update(f"V{json.dumps(value)}|".encode())
+
+
+def verify_digest(payload: Mapping[str, Any], path: Path) -> None:
+    """Refuse a checkpoint without a digest or whose content does not match it (flipped bytes, edits)."""
+    recorded = payload.get(DIGEST_KEY)
+    if not isinstance(recorded, str):
+        raise CheckpointError(f"checkpoint {path} records no content digest (written by an older pyfu or by "
+                              "another tool), so its content cannot be checked: retrain it or train into a new folder")
+    actual = payload_digest(payload)
+    if actual != recorded:
+        raise CheckpointError(f"checkpoint {path} is corrupt: its content does not match its digest "
+                              f"(recorded {recorded[:19]}..., content {actual[:19]}...); retrain the stage "
+                              "or restore the file")
 
 
 def _cause(error: BaseException) -> str:
@@ -103,7 +160,8 @@ def resolve_checkpoint_path(path: str | Path) -> Path:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True`` (tensors and primitives only) onto the CPU."""
+    """Read a checkpoint with ``weights_only=True`` (tensors and primitives only) onto the CPU and
+    verify its content digest (:func:`verify_digest`)."""
     path = resolve_checkpoint_path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -113,6 +171,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} cannot be read safely: {error}") from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT or "model" not in payload:
         raise CheckpointError(f"{path} is not a pyfu checkpoint (format {FORMAT})")
+    verify_digest(payload, path)
     return payload
 
 

@@ -182,3 +182,33 @@ def _plugin_versions(model: Mapping[str, Any]) -> dict[str, str]:
         for info in registry.find(name):
             versions[info.qualified_name] = info.version
     return versions
+
+
+#: Data paths that fix the geometry a model was trained for (the input sizes, the camera crop).
+GEOMETRY_KEYS = ("range_image", "camera_image", "overlap")
+
+
+def model_geometry(recipe_data: Mapping[str, Any], stage: str) -> dict[str, Any]:
+    """What of a recipe (its JSON dump) fixes a ``stage`` checkpoint's model and data geometry, as
+    path → value: the model parts the stage's fingerprint covers (start-weight paths left out: the
+    checkpoint replaces them) and ``data.range_image`` / ``camera_image`` / ``overlap``."""
+    model = dict(recipe_data.get("model") or {})
+    keys = MODEL_KEYS.get(stage)
+    chosen = sorted(set(model) - FREE_MODEL_KEYS) if keys is None else list(keys)
+    parts: dict[str, Any] = {}
+    for key in chosen:
+        parts.update(_flatten(f"model.{key}", model.get(key)))
+    data = dict(recipe_data.get("data") or {})
+    for key in GEOMETRY_KEYS:
+        parts.update(_flatten(f"data.{key}", data.get(key)))
+    parts = {p: v for p, v in parts.items() if p != "model.checkpoint" and not p.endswith(".checkpoint")}
+    return json.loads(json.dumps(parts))
+
+
+def geometry_changes(recorded: Mapping[str, Any], recipe: Recipe, stage: str) -> list[tuple[str, Any, Any]]:
+    """``(path, checkpoint's value, recipe's value)`` where ``recipe`` differs from the ``recorded``
+    recipe of a ``stage`` checkpoint on what fixes the model and the data geometry."""
+    old = model_geometry(recorded, stage)
+    new = model_geometry(recipe.model_dump(mode="json"), stage)
+    return [(p, old.get(p, ABSENT), new.get(p, ABSENT)) for p in sorted(set(old) | set(new))
+            if old.get(p, ABSENT) != new.get(p, ABSENT)]
