@@ -24,6 +24,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from ..data.digest import data_digest
 from ..errors import PyfuError
 from ..locks import LockHeld, folder_lock
 from ..outputs import prepare_output_dir
@@ -410,7 +411,7 @@ class StageRunner:
         if self.config.class_weights == "none":
             return None
         data = self.recipe.data
-        fingerprint = {"dataset": data.dataset, "root": str(Path(data.root).resolve()),
+        fingerprint = {"dataset": data.dataset, "root": str(Path(data.root).resolve()), "data": data_digest(data.root),
                        "sequences": list(data.train_sequences), "range": [data.range_image.height, data.range_image.width],
                        "camera": [data.camera_image.height, data.camera_image.width],
                        "crop": data.overlap.model_dump(), "target": stage.name, "num_classes": num_classes}

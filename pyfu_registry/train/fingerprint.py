@@ -6,7 +6,8 @@ printed by ``--json``), by the engine's stage store (reuse a finished stage) and
 What goes in (as recipe path → value, dict leaves flattened to dotted paths):
 
 * ``data.*`` — the whole data section (``num_workers`` included: worker seeding changes the
-  augmentations' random draws);
+  augmentations' random draws), and ``data.digest``, the data set's content
+  (:func:`~pyfu_registry.data.digest.data_digest`: ``stats.json`` and the files' sizes and times);
 * the model parts the stage trains and those built before them (construction order decides
   their random initialisation) or handed over to it: ``lidar`` → ``model.num_classes``,
   ``model.checkpoint``, ``model.lidar_backbone``; ``camera`` → also ``model.camera_backbone``;
@@ -32,11 +33,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..data.digest import data_digest
 from ..errors import PyfuError
 from ..recipe.schema import Recipe
 
 #: Bump when the rule of what goes in changes (old fingerprints then never match new ones).
-VERSION = 1
+VERSION = 2
 
 #: Stage keys that may change between runs without changing the stage's result.
 FREE_STAGE_KEYS = frozenset({"checkpoint_every", "val_every", "val_batches", "init_from"})
@@ -103,6 +105,7 @@ def stage_fingerprint(recipe: Recipe, stage: int | str, upstream: Mapping[str, s
     config = recipe.train.stages[index]
     parts: dict[str, Any] = {"fingerprint.version": VERSION}
     parts.update(_flatten("data", recipe.data.model_dump(mode="json")))
+    parts["data.digest"] = data_digest(recipe.data.root)
     model = recipe.model.model_dump(mode="json")
     keys = MODEL_KEYS[config.name]
     for key in (sorted(set(model) - FREE_MODEL_KEYS) if keys is None else keys):

@@ -10,8 +10,10 @@ from dominating. Counts are computed once per stage target and cached as JSON.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -55,17 +57,39 @@ def cached_class_weights(
         except (OSError, json.JSONDecodeError):
             entries = {}
     entry = entries.get(key)
-    if entry and entry.get("fingerprint") == fingerprint and len(entry.get("weights", [])) == num_classes:
-        return [float(w) for w in entry["weights"]]
+    if isinstance(entry, dict) and entry.get("fingerprint") == fingerprint:
+        if _entry_intact(entry, num_classes):
+            return [float(w) for w in entry["weights"]]
+        if write:
+            print(f"pyfu: {path}: the class weights of {key!r} do not match their recorded digest (edited?); "
+                  "counting them again", file=sys.stderr)
     if labels is None:
         raise ValueError(f"no cached class weights for {key!r} and no labels to count")
     counts = count_labels(labels, num_classes)
     weights = log_frequency_weights(counts)
     entries[key] = {"fingerprint": fingerprint, "counts": counts, "weights": weights,
                     "formula": "w_c = log(n / n_c); class 0 and absent classes 0"}
+    entries[key]["digest"] = _entry_digest(entries[key])
     if write:
         write_text_atomic(path, json.dumps(entries, indent=1, sort_keys=True))
     return weights
+
+
+def _entry_digest(entry: dict) -> str:
+    """SHA-256 of a cache entry's fingerprint, counts and weights (what an edit would change)."""
+    text = json.dumps([entry.get("fingerprint"), entry.get("counts"), entry.get("weights")], sort_keys=True)
+    return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def _entry_intact(entry: dict, num_classes: int) -> bool:
+    """A cache entry whose digest matches and whose weights are its counts' (nothing edited)."""
+    try:
+        counts, weights = [int(c) for c in entry["counts"]], [float(w) for w in entry["weights"]]
+    except (KeyError, TypeError, ValueError):
+        return False
+    if len(weights) != num_classes or len(counts) != num_classes or entry.get("digest") != _entry_digest(entry):
+        return False
+    return all(abs(a - b) <= 1e-9 * max(1.0, abs(b)) for a, b in zip(weights, log_frequency_weights(counts)))
 
 
 def weighted_cross_entropy(logits: torch.Tensor, target: torch.Tensor, weight: torch.Tensor | None) -> torch.Tensor:
