@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from .inference import ScanPrediction
+from .outputs import save_figure
 from .specs import Crop
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -62,12 +63,7 @@ def comparison_figure(scan: ScanPrediction, labels: Any, crop: Crop, out_path: P
     fig.legend(handles=handles, loc="center right", fontsize=8, title="classes", frameon=False)
     fig.suptitle(title)
     fig.tight_layout(rect=(0, 0, 0.83, 0.97))
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_path.with_name(f".{out_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    tmp.replace(out_path)
-    return out_path
+    return save_figure(fig, out_path, "picture", dpi=100)
 
 
 def write_comparisons(recipe: Any, checkpoint: str, out_dir: Path, *, count: int, batch_size: int = 4) -> list[Path]:

@@ -14,7 +14,6 @@ the ``export`` extra and are imported only here.
 
 from __future__ import annotations
 
-import os
 import re
 import warnings
 from collections.abc import Iterator, Sequence
@@ -30,6 +29,7 @@ from .errors import PluginError, PyfuError
 from .graph.assemble import assemble
 from .graph.modules import PyFuModel
 from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
+from .outputs import guarded_path
 from .recipe.schema import Recipe
 from .registry import Registry
 
@@ -156,17 +156,13 @@ def export_onnx(
     graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
     inputs = example_inputs(plan, input_names, batch)
     program = _export_program(graph, plan, inputs, output_names, opset, optimize)
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-    try:
+    with guarded_path(target, "ONNX file") as tmp:  # removed on any exit, SIGTERM included
         program.save(str(tmp), external_data=False)
         check_at = check_batch or batch + 1
         diff = max_abs_difference(onnxruntime, tmp, graph, example_inputs(plan, input_names, check_at, seed=1))
         if not diff <= tolerance:  # also refuses NaN
             raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
                               f"{tolerance:g}); the file was not written")
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
     return ExportReport(
         file=str(target), inputs=_tensor_infos(input_names, inputs.values()),
         outputs=_tensor_infos(output_names, _eager(graph, inputs)), max_abs_diff=diff,

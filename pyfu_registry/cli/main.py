@@ -60,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.disable_plugin:
         current = [n for n in os.environ.get("PYFU_DISABLE_PLUGINS", "").split(",") if n]
         os.environ["PYFU_DISABLE_PLUGINS"] = ",".join(current + args.disable_plugin)
+    from ..outputs import Terminated, install_sigterm
+
+    install_sigterm()  # SIGTERM unwinds like Ctrl-C: no temporary file is left behind
     try:
         return int(args.func(args) or 0)
     except PyfuError as error:
@@ -68,6 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into head & co.: not an error
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
         return 0
+    except Terminated:
+        print("pyfu: terminated (SIGTERM); files being written were removed, finished ones kept", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("pyfu: interrupted", file=sys.stderr)
         return 130

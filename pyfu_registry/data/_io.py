@@ -3,8 +3,6 @@ that name the file at fault (missing, a directory, undecodable)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,6 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
+from ..outputs import guarded_path, write_bytes_guarded
 
 # OpenCV runs single-threaded in this process and so in every DataLoader worker forked from it. A
 # worker forked while OpenCV's thread pool is alive hangs at its first call that touches the pool
@@ -23,20 +22,10 @@ cv2.setNumThreads(1)
 
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success it is renamed to ``path``.
-
-    A reader never sees a half-written file: the rename is atomic on POSIX file systems.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(handle)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Yield a temporary path next to ``path``; on success it is renamed to ``path``: the one guarded
+    write path (:func:`~pyfu_registry.outputs.guarded_path`; a failed write names the file, exit 2)."""
+    with guarded_path(path) as tmp:
+        yield tmp
 
 
 def file_problem(path: str | Path, what: str) -> str | None:
@@ -68,8 +57,7 @@ def read_file_bytes(path: str | Path, what: str) -> bytes:
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+    write_bytes_guarded(path, data)
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

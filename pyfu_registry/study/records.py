@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from ..errors import PyfuError
+from ..outputs import write_bytes_guarded
 
 
 @dataclass(frozen=True)
@@ -80,16 +79,8 @@ class StudyRecord:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """``path`` gets ``text`` whole or keeps its old content."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """``path`` gets ``text`` whole or keeps its old content (the guarded write path: a failure names it)."""
+    write_bytes_guarded(path, text.encode("utf-8"), "study file")
 
 
 def read_runs(path: Path) -> list[RunRecord]:

@@ -112,8 +112,6 @@ def plot_study(name: str, rows: list[Row], runs: list[RunRecord], seeds: list[in
     low = min(min(100 * r.miou for r in runs if r.seed in seeds), min(r.miou.mean - r.miou.std for r in rows))
     ax.set_ylim(max(0.0, low - 5), None)
     fig.tight_layout()
-    tmp = out_path.with_name(f".{out_path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(out_path)
-    return out_path
+    from ..outputs import save_figure
+
+    return save_figure(fig, out_path, "study picture", dpi=110)

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
+
+from ..outputs import write_bytes_guarded
 
 
 def _plain(value: Any) -> Any:
@@ -52,9 +53,8 @@ class MetricsLog:
         if not (self.enabled and self.path.is_file()):
             return
         kept = [r for r in read_metrics(self.path) if int(r.get("iteration", 0) or 0) <= iteration]
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        tmp.write_text("".join(json.dumps(r, sort_keys=False) + "\n" for r in kept))
-        os.replace(tmp, self.path)
+        text = "".join(json.dumps(r, sort_keys=False) + "\n" for r in kept)
+        write_bytes_guarded(self.path, text.encode("utf-8"), "metrics log")
 
 
 def _records(text: str) -> list[dict[str, Any]]:

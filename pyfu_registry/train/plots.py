@@ -34,8 +34,7 @@ def plot_training_curves(metrics_path: str | Path, out_path: str | Path, title: 
     if title:
         fig.suptitle(title)
     fig.tight_layout()
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path, dpi=90)
-    plt.close(fig)
+    from ..outputs import save_figure
+
+    out_path = save_figure(fig, out_path, "training curves", dpi=90)
     return out_path
