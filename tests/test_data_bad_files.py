@@ -260,3 +260,65 @@ def test_synth_refuses_an_existing_file_as_output(tmp_path, capsys):
     assert_bad(cli(capsys, "data", "synth", "--out", target, "--scans", "1", "--beams", "4", "--columns", "16",
                    "--image-size", "8x16"), str(target), "is a file, not a folder")
     assert target.read_text() == "keep me"
+
+
+# ---------------------------------------------------------------- calibration, images (issue 21)
+
+def _calib_with(root: Path, sequence: str, key: str, values: str) -> Path:
+    path = seq(root, sequence) / "calib.txt"
+    lines = [f"{key}: {values}" if line.startswith(f"{key}:") else line for line in path.read_text().splitlines()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+ZERO = " ".join(["0"] * 12)
+NEGATIVE_FOCAL = "-50 0 48 0 0 50 16 0 0 0 1 0"
+SCALED_TR = "2 0 0 0 0 2 0 0 0 0 2 0"
+
+
+@pytest.mark.parametrize(("key", "values", "message"), [
+    ("Tr", ZERO, "Tr is singular"), ("P2", ZERO, "P2 is singular"),
+    ("P2", NEGATIVE_FOCAL, "P2 has a non-positive focal length (fx -50"),
+    ("Tr", SCALED_TR, "Tr's 3x3 block is not a rotation")])
+@pytest.mark.parametrize("command", ["eval", "train"])
+def test_a_calibration_that_cannot_be_a_camera_is_refused(broken, trained, tmp_path, capsys, key, values, message,
+                                                          command):
+    path = _calib_with(broken, "08" if command == "eval" else "00", key, values)
+    if command == "train":
+        recipe = write_recipe(tmp_path / "fusion.yaml", tiny_recipe_data(broken, tmp_path / "run"))
+        assert_bad(cli(capsys, "train", recipe), str(path), message)
+    else:
+        assert_bad(run_command(command, broken, trained, tmp_path, capsys), str(path), message)
+
+
+def test_a_truncated_jpeg_or_png_is_refused_naming_it(broken, tmp_path, capsys):
+    from pyfu_registry.data._io import read_image
+
+    image = next((seq(broken, "08") / "image_2").glob("*.png"))
+    data = image.read_bytes()
+    image.write_bytes(data[: len(data) // 2])
+    recipe = write_recipe(tmp_path / "fusion.yaml", tiny_recipe_data(broken, tmp_path / "run"))
+    assert_bad(cli(capsys, "train", recipe), str(image), "PNG image is truncated")
+    import cv2
+
+    ok, jpeg = cv2.imencode(".jpg", np.zeros((32, 96, 3), np.uint8))
+    half = tmp_path / "half.jpg"
+    half.write_bytes(jpeg.tobytes()[:-200])
+    with pytest.raises(Exception, match=rf"{half}: JPEG image is truncated"):
+        read_image(half)
+
+
+def test_a_half_size_camera_image_is_refused_not_padded(broken, trained, tmp_path, capsys):
+    import cv2
+
+    image = sorted((seq(broken, "08") / "image_2").glob("*.png"))[0]
+    cv2.imwrite(str(image), cv2.imread(str(image))[:16, :48])
+    assert_bad(run_command("eval", broken, trained, tmp_path, capsys), str(image), "camera image is 16x48",
+               "data.camera_image 32x96")
+    # The camera stage's data (image and its labels both half size) is refused as well.
+    for folder in ("image_2", "image_2_labels"):
+        path = sorted((seq(broken, "00") / folder).glob("*.png"))[0]
+        cv2.imwrite(str(path), cv2.imread(str(path), cv2.IMREAD_UNCHANGED)[:16, :48])
+    camera = [{"name": "camera", "iterations": 1, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}}]
+    recipe = write_recipe(tmp_path / "camera.yaml", tiny_recipe_data(broken, tmp_path / "run", camera))
+    assert_bad(cli(capsys, "train", recipe), "image_2/000000.png: camera image is 16x48")

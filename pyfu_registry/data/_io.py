@@ -73,10 +73,22 @@ def write_image_atomic(path: str | Path, image: np.ndarray) -> None:
     write_bytes_atomic(path, encoded.tobytes())
 
 
+def check_image_complete(data: bytes, path: str | Path) -> None:
+    """Refuse a JPEG without its end-of-image marker or a PNG without its ``IEND`` chunk (a truncated
+    file, which decoders half decode with a warning only); other formats are left to the decoder."""
+    if data[:3] == b"\xff\xd8\xff" and b"\xff\xd9" not in data[-64:]:
+        raise DataError(f"{path}: JPEG image is truncated or corrupt (no end-of-image marker; "
+                        f"{len(data)} bytes)")
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-12:]:
+        raise DataError(f"{path}: PNG image is truncated or corrupt (no IEND chunk; {len(data)} bytes)")
+
+
 def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-    """Read an image with OpenCV; a missing or unreadable file is a :class:`DataError` naming it."""
-    path = require_file(path, "image file")
-    image = cv2.imread(str(path), flags)
+    """Read an image with OpenCV; a missing, truncated (:func:`check_image_complete`) or undecodable
+    file is a :class:`DataError` naming it."""
+    data = read_file_bytes(path, "image file")
+    check_image_complete(data, path)
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     if image is None:
         raise DataError(f"{path}: image file cannot be decoded")
     return image

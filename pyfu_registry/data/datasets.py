@@ -46,7 +46,8 @@ from .semantic_kitti import (
 )
 from .synthetic.writer import read_stats
 from .transforms import (
-    augment_camera, augment_options, fit_camera, flip_pixels, flip_projection, normalise_camera, random_range_crop,
+    augment_camera, augment_options, check_camera_size, fit_camera, flip_pixels, flip_projection, normalise_camera,
+    random_range_crop,
 )
 
 PURPOSES = ("fusion", "lidar", "camera")
@@ -382,6 +383,8 @@ class FusionDataset(Dataset):
             proj = self.project(frame.points)
         hw = (self.config.camera_image.height, self.config.camera_image.width)
         with _stage("augmentation (flip, crop)"):
+            if frame.image is not None:
+                check_camera_size(frame.image.shape, hw, frame.meta.get("image", "camera image"))
             image = None if frame.image is None else fit_camera(frame.image, None, hw)[0]
             flipped = bool(rng is not None and self.augment["flip"] and rng.random() < self.augment["flip"])
             if flipped:
@@ -510,6 +513,7 @@ class CameraDataset(Dataset):
         if a["flip"] or a["blur"] or a["crop"] is not None or a["rotation_deg"]:
             image, labels = augment_camera(image, labels, _rng(), flip=a["flip"], blur=a["blur"],
                                            crop=a["crop"], rotation_deg=a["rotation_deg"])
+        check_camera_size(image.shape, (self.config.camera_image.height, self.config.camera_image.width), image_path)
         if a["crop"] is None:
             image, labels = fit_camera(image, labels, (self.config.camera_image.height, self.config.camera_image.width))
         return {

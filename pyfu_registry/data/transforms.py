@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import torch
 
+from ..errors import DataError
 from ..geometry.spherical import SphericalProjection
 from ..specs import Crop
 from . import _io  # noqa: F401 - OpenCV single-threaded (see _io), also when transforms are used alone
@@ -135,6 +136,21 @@ def fit_camera(image: np.ndarray, labels: np.ndarray | None, size_hw: Sequence[i
         if pad_h or pad_w:
             labels = np.pad(labels, ((0, pad_h), (0, pad_w)), constant_values=0)
     return np.ascontiguousarray(image), labels
+
+
+#: How much smaller than ``data.camera_image`` an image may be and still be padded (per side): the
+#: sizes of KITTI's sequences differ by up to 16 columns / 6 rows (about 1.6 %).
+MAX_PAD_FRACTION = 0.02
+
+
+def check_camera_size(shape_hw: Sequence[int], size_hw: Sequence[int], source: object) -> None:
+    """Refuse an image more than :data:`MAX_PAD_FRACTION` smaller than the recipe's camera size in
+    either direction (padding it would invent most of the picture); a larger one is cut (documented)."""
+    (h, w), (want_h, want_w) = (int(shape_hw[0]), int(shape_hw[1])), (int(size_hw[0]), int(size_hw[1]))
+    if h < want_h * (1 - MAX_PAD_FRACTION) or w < want_w * (1 - MAX_PAD_FRACTION):
+        raise DataError(f"{source}: camera image is {h}x{w} (HxW), smaller than the recipe's data.camera_image "
+                        f"{want_h}x{want_w} by more than {MAX_PAD_FRACTION:.0%}; set data.camera_image to the "
+                        "images' size or regenerate the data")
 
 
 def augment_camera(image: np.ndarray, labels: np.ndarray, rng: np.random.Generator, *,

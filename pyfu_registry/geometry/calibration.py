@@ -87,10 +87,29 @@ def parse_kitti_calib_text(text: str, path: PathLike = "<calib>") -> KittiCalibr
     missing = [k for k in _REQUIRED if k not in found]
     if missing:
         raise DataError(f"{path}: missing calibration key(s) {', '.join(missing)}")
+    check_camera_matrices(found["P2"].reshape(3, 4), found["Tr"].reshape(3, 4), path)
     return KittiCalibration(
         P0=found["P0"], P1=found["P1"], P2=found["P2"], P3=found["P3"],
         Tr=_to_homogeneous(found["Tr"]), path=str(path),
     )
+
+
+def check_camera_matrices(p2: np.ndarray, tr: np.ndarray, path: PathLike) -> None:
+    """Refuse a ``P2`` or ``Tr`` that cannot be a camera: a singular (e.g. all-zero) matrix, a
+    non-positive focal length, a ``Tr`` whose 3x3 part is not a rotation."""
+    k = p2[:, :3]
+    if abs(np.linalg.det(k)) < 1e-9:
+        raise DataError(f"{path}: P2 is singular (its left 3x3 block has determinant {np.linalg.det(k):.3g}): "
+                        f"{_format_row(p2)}")
+    if not (k[0, 0] > 0 and k[1, 1] > 0):
+        raise DataError(f"{path}: P2 has a non-positive focal length (fx {k[0, 0]:g}, fy {k[1, 1]:g})")
+    rotation = tr[:, :3]
+    if abs(np.linalg.det(rotation)) < 1e-9:
+        raise DataError(f"{path}: Tr is singular (its rotation block has determinant "
+                        f"{np.linalg.det(rotation):.3g}): {_format_row(tr)}")
+    error = float(np.abs(rotation @ rotation.T - np.eye(3)).max())
+    if error > 1e-2:
+        raise DataError(f"{path}: Tr's 3x3 block is not a rotation (R Rᵀ differs from I by up to {error:.3g})")
 
 
 def load_kitti_calib(path: PathLike) -> KittiCalibration:

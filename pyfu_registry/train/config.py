@@ -78,17 +78,23 @@ class TrainConfig(Section):
     ``precision``: ``fp32``; ``bf16`` (autocast on CPU or CUDA); ``fp16`` (CUDA autocast with a
     gradient scaler; refused on CPU). ``device``: ``auto`` (CUDA when present), ``cpu``, ``cuda``
     or ``cuda:N``; under ``torchrun`` each rank takes ``cuda:LOCAL_RANK``. ``progress`` shows a
-    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given.
+    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given. ``seed`` is in
+    ``[0, 2**32)`` (what numpy and every derived per-rank / per-epoch seed accept).
+    ``collective_timeout_min``: under ``torchrun``, how long a rank waits for the others in one
+    collective (gradient all-reduce, barrier) before every rank stops with a message naming it and the
+    stage — a dead or stopped rank then costs minutes, not torch's half hour. Rank 0's validation and
+    checkpoint writes happen while the others wait at a barrier: keep it above their duration.
     """
 
     out_dir: str = "runs/default"
-    seed: int = 0
+    seed: int = Field(0, ge=0, lt=2**32)
     precision: Literal["fp32", "bf16", "fp16"] = "fp32"
     device: str = "auto"
     sync_batchnorm: bool = False
     log_every: int = Field(10, ge=1)
     progress: bool = True
     threads: int | None = Field(None, ge=1)
+    collective_timeout_min: float = Field(10.0, gt=0, le=24 * 60)
     stages: list[StageConfig] = []
 
     @model_validator(mode="after")

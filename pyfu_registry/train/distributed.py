@@ -60,8 +60,34 @@ def resolve_device(preference: str, local_rank: int = 0) -> torch.device:
     return torch.device("cpu")
 
 
-def init_distributed(device_preference: str = "auto") -> DistContext:
-    """Join the process group torchrun prepared (if any); otherwise a single-process context."""
+#: Minutes a collective waits for the other ranks (``train.collective_timeout_min``'s default).
+DEFAULT_TIMEOUT_MIN = 10.0
+
+
+class RankLost(PyfuError):
+    """A collective failed or timed out: another rank died or stopped."""
+
+
+def collective_failure(error: BaseException) -> bool:
+    """Whether ``error`` is a process-group collective that failed (a peer gone, a timeout)."""
+    if isinstance(error, getattr(dist, "DistError", ())):
+        return True
+    text = str(error)
+    return any(s in text for s in ("gloo", "Gloo", "NCCL", "Connection closed", "Connection reset",
+                                   "Timed out", "timed out", "Broken pipe"))
+
+
+def lost_rank_message(ctx: DistContext, stage: str, error: BaseException, timeout_min: float) -> str:
+    """Our message for a failed collective: this rank, the stage, what torch said, what to look at."""
+    first = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__
+    return (f"rank {ctx.rank} of {ctx.world_size}: stage {stage!r}: lost contact with the other ranks "
+            f"({first}); another rank died or stopped (its own log says why); collectives wait at most "
+            f"train.collective_timeout_min = {timeout_min:g} min")
+
+
+def init_distributed(device_preference: str = "auto", timeout_min: float = DEFAULT_TIMEOUT_MIN) -> DistContext:
+    """Join the process group torchrun prepared (if any), with collectives bounded by ``timeout_min``
+    minutes; otherwise a single-process context."""
     if not launched_by_torchrun():
         return DistContext(device=resolve_device(device_preference))
     rank, world, local = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), int(os.environ["LOCAL_RANK"])
@@ -70,7 +96,7 @@ def init_distributed(device_preference: str = "auto") -> DistContext:
     if device.type == "cuda":
         torch.cuda.set_device(device)
     if not dist.is_initialized():
-        kwargs: dict[str, Any] = {"backend": backend, "init_method": "env://", "timeout": timedelta(minutes=30)}
+        kwargs: dict[str, Any] = {"backend": backend, "init_method": "env://", "timeout": timedelta(minutes=timeout_min)}
         if device.type == "cuda":
             kwargs["device_id"] = device
         dist.init_process_group(**kwargs)

@@ -34,7 +34,8 @@ from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
 from .config import StageConfig
 from .data_feed import DataSource, ResumableSampler, augment_options, to_device
-from .distributed import DistContext, any_rank, barrier, check_identical, gather_objects, init_distributed, shutdown
+from .distributed import (DistContext, RankLost, any_rank, barrier, check_identical, collective_failure, gather_objects,
+                          init_distributed, lost_rank_message, shutdown)
 from .fingerprint import StageFingerprint
 from .freeze import float_checksum, module_digests, set_train_mode, trainable_parameters
 from .handover import HandOver, freeze, hand_over
@@ -528,7 +529,8 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
     indices = select_stages(recipe, stages)
     store = Path(stage_store) if stage_store is not None else None
     work_dir = store if store is not None else Path(out_dir or recipe.train.out_dir)
-    ctx = init_distributed(recipe.train.device)
+    ctx = init_distributed(recipe.train.device, recipe.train.collective_timeout_min)
+    where = {"stage": "set-up"}
     try:
         if ctx.is_main:
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
@@ -536,15 +538,22 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
             if store is None:  # a stage-store entry is locked by the stage that writes it (StageRunner.run)
                 hold_lock(stack, ctx, work_dir, "--out (train.out_dir)")
             return _train_stages(recipe, indices, work_dir, store, ctx, resume=resume, overwrite=overwrite,
-                                 stop_after=stop_after, model_factory=model_factory, data=data)
+                                 stop_after=stop_after, model_factory=model_factory, data=data, where=where)
         raise AssertionError("unreachable")  # pragma: no cover
+    except (RuntimeError, OSError) as error:
+        if ctx.enabled and collective_failure(error):
+            where["lost"] = "yes"  # leaving the group would wait on the lost rank too
+            message = lost_rank_message(ctx, where["stage"], error, recipe.train.collective_timeout_min)
+            raise RankLost(message) from None
+        raise
     finally:
-        shutdown(ctx)
+        if "lost" not in where:
+            shutdown(ctx)
 
 
 def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Path | None, ctx: DistContext, *,
                   resume: bool, overwrite: bool, stop_after: int | None, model_factory: ModelFactory | None,
-                  data: DataSource | None) -> list[StageResult]:
+                  data: DataSource | None, where: dict[str, str]) -> list[StageResult]:
     """The body of :func:`train`, with the output folder locked."""
     precision = parse_precision(recipe.train.precision, ctx.device)
     if recipe.train.threads:
@@ -557,6 +566,7 @@ def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Pat
                      ctx.device)
     results = []
     for index in indices:
+        where["stage"] = recipe.train.stages[index].name
         place = stage_place(recipe, index, work_dir, store, ctx.device.type)
         runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
                              stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,

@@ -127,6 +127,33 @@ def clear_for_new_run(root: Path, sequence_dirs: list[Path], frame_folders: dict
     (root / STATS_FILE).unlink(missing_ok=True)
 
 
+def die_with_parent() -> None:
+    """In a worker process: be killed when the parent process dies, however it dies (Linux
+    ``PR_SET_PDEATHSIG``; elsewhere :func:`stop_workers` on the parent's way out is all there is)."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the parent's handler: a SIGTERM ends the worker
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def stop_workers(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and kill the pool's worker processes now."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.kill()
+    for process in processes:
+        process.join(timeout=5)
+
+
 def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, overwrite: bool = False,
                   progress: Callable[[int], None] | None = None) -> dict:
     """Generate and write the data set; returns the content of ``stats.json``.
@@ -145,11 +172,19 @@ def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, ove
         jobs += [(config, sequence, frame, scene, root) for frame in range(config.scans)]
     moments = []
     if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent)
+        try:
             for _, m in pool.map(_frame_job, jobs, chunksize=4):
                 moments.append(m)
                 if progress:
                     progress(1)
+        except BaseException:  # SIGTERM, Ctrl-C, a failed frame: no worker goes on writing
+            stop_workers(pool)
+            for sequence in config.sequences:  # the killed workers' half-written files
+                for tmp in sequence_dir(root, sequence).rglob(".*.tmp*"):
+                    tmp.unlink(missing_ok=True)
+            raise
+        pool.shutdown()
     else:
         for job in jobs:
             moments.append(_frame_job(job)[1])
