@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import DataError
+from ..errors import DataError, PyfuError
 
 
 def _image_size(text: str) -> tuple[int, int]:
@@ -206,6 +206,10 @@ def run_overlap(args: argparse.Namespace) -> int:
     from ..geometry.camera import overlap_crop_from_scans
     from ..specs import Crop
 
+    if args.max_scans < 1:
+        raise PyfuError(f"--max-scans must be at least 1, got {args.max_scans}")
+    if args.margin < 0:
+        raise PyfuError(f"--margin must be 0 or more pixels, got {args.margin}")
     sequences = [s for item in args.sequences for s in item.split(",") if s]
     view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
     crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans), args.margin)
@@ -243,6 +247,22 @@ def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np
     return np.concatenate([bar, panel], axis=0)
 
 
+def check_render_arguments(args: argparse.Namespace) -> None:
+    """Refuse a ``--out`` that is a folder or names no picture format, a bad ``--overlap`` or ``--frame``."""
+    out = Path(args.out)
+    if out.is_dir():
+        raise PyfuError(f"--out {out} is a folder; name the picture file, e.g. {out / 'frame.png'}")
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise PyfuError(f"--out {out}: name a .png or .jpg file (the extension picks the format)")
+    if args.frame < 0:
+        raise PyfuError(f"--frame must be 0 or more, got {args.frame}")
+    if args.overlap:
+        parts = args.overlap.split(",")
+        if len(parts) != 4 or not all(p.strip().isdigit() for p in parts) or int(parts[2]) < 1 or int(parts[3]) < 1:
+            raise PyfuError(f"--overlap {args.overlap!r}: give TOP,LEFT,HEIGHT,WIDTH as whole pixels, "
+                            "HEIGHT and WIDTH at least 1")
+
+
 def run_render(args: argparse.Namespace) -> int:
     import cv2  # here, not at start-up of every command
 
@@ -253,6 +273,7 @@ def run_render(args: argparse.Namespace) -> int:
     from ..geometry.camera import project_to_image
     from ..geometry.spherical import spherical_projection
 
+    check_render_arguments(args)
     labels_cfg = load_label_config(args.config)
     paths = frame_paths(args.dataset, args.sequence, args.frame)
     points = read_scan(paths.scan)

@@ -25,6 +25,42 @@ from .schema import Recipe, recipe_label
 MAX_RECIPE_BYTES = 1 << 20
 #: Nesting deeper than this is no recipe (the schema's deepest path has six levels).
 MAX_RECIPE_DEPTH = 32
+#: Values a recipe may hold once its aliases are expanded (a full paper recipe has about 500): a
+#: "billion laughs" alias bomb is refused while composing, before anything walks the expanded tree.
+MAX_EXPANDED_NODES = 100_000
+
+
+def _expanded_size(node: yaml.Node, memo: dict[int, int]) -> int:
+    """How many values ``node`` stands for with every alias expanded (each distinct node counted once:
+    linear in the file, however many times its aliases repeat it)."""
+    known = memo.get(id(node))
+    if known is not None:
+        return known
+    memo[id(node)] = 1  # a node reached again while it is being sized (a recursive alias)
+    if isinstance(node, yaml.MappingNode):
+        size = 1 + sum(_expanded_size(k, memo) + _expanded_size(v, memo) for k, v in node.value)
+    elif isinstance(node, yaml.SequenceNode):
+        size = 1 + sum(_expanded_size(item, memo) for item in node.value)
+    else:
+        size = 1
+    memo[id(node)] = size
+    return size
+
+
+def _load_budgeted(text: str, path: Path) -> Any:
+    """Compose the YAML, refuse it when its aliases expand beyond :data:`MAX_EXPANDED_NODES`, then construct."""
+    loader = _UniqueKeyLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        size = _expanded_size(node, {})
+        if size > MAX_EXPANDED_NODES:
+            raise RecipeError(Problem("", f"{path}: its aliases expand to {size:,} values (at most "
+                                          f"{MAX_EXPANDED_NODES:,}); no recipe is that large"), str(path))
+        return loader.construct_document(node)
+    finally:
+        loader.dispose()
 
 
 class _UniqueKeyLoader(yaml.SafeLoader):
@@ -85,7 +121,7 @@ def read_yaml(path: Path) -> dict[str, Any]:
         line = path.read_bytes()[:error.start].count(b"\n") + 1
         raise fail(f"{path} is not UTF-8 text (byte {error.start}, line {line}): a recipe is a YAML text file") from None
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        data = _load_budgeted(text, path)  # a SafeLoader subclass, aliases budgeted
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         where = f" (line {mark.line + 1}, column {mark.column + 1})" if mark else ""
@@ -135,6 +171,9 @@ def resolve_extends(path: Path, _chain: tuple[Path, ...] = (), origins: Origins 
     merged: dict[str, Any] = {}
     for base in bases:
         base_path = (path.parent / base)
+        if base_path.is_dir():
+            raise RecipeError(Problem("extends", f"base recipe {base!r} is a folder ({base_path}), not a recipe "
+                                                 "file"), str(path))
         if not base_path.exists():
             raise RecipeError(Problem("extends", f"base recipe {base!r} not found (looked for {base_path})"), str(path))
         merged = deep_merge(merged, resolve_extends(base_path, (*_chain, path), origins))

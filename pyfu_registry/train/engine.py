@@ -251,8 +251,10 @@ class StageRunner:
                            fingerprint=self.fingerprint)
 
     def _say_interrupted(self, signal_name: str, state: StageState) -> None:
+        how = ("run the same command again (the stage store resumes it)" if self.in_store
+               else "continue with --resume")
         message = (f"{signal_name}: stage {self.config.name!r} stopped at iteration {state.iteration} with a checkpoint "
-                   f"in {self.ckpt_path}; continue with --resume")
+                   f"in {self.ckpt_path}; {how}")
         if self.ctx.is_main:
             print(f"pyfu: {message}", file=sys.stderr)
         raise TrainingInterrupted(message)

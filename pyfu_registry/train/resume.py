@@ -46,6 +46,11 @@ def check_fingerprint(payload: dict[str, Any], place: StagePlace) -> None:
                             "(written by an older pyfu), so it cannot be checked against the recipe; "
                             "train into a new --out folder")
     old = StageFingerprint.from_payload(recorded)
+    if old.digest != fingerprint.digest and place.directory.name == fingerprint.digest:
+        raise ResumeRefused(
+            f"{path} records stage fingerprint {old.digest} but lies in the stage store's folder "
+            f"{place.directory.name}: it was moved or copied there from another entry; move it back to "
+            f"{place.directory.parent / old.digest} or delete {place.directory}")
     if old.digest != fingerprint.digest:
         raise ResumeRefused(
             f"cannot resume stage {place.name!r} from {path}: the recipe changed what determines the stage's "
