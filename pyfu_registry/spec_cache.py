@@ -5,7 +5,9 @@ Entries are JSON values under a key that names everything the value depends on (
 library versions and a digest of its own source in it), in one JSON file per cache name under
 ``$PYFU_CACHE_DIR`` (default ``$XDG_CACHE_HOME/pyfu`` or ``~/.cache/pyfu``; an empty
 ``PYFU_CACHE_DIR`` turns the cache off). A missing, unreadable or corrupt file is an empty cache,
-never an error; writes are atomic (a temporary file, then a rename).
+never an error; writes are atomic (a temporary file, then a rename). Each entry carries a digest
+of its key and value: an edited or damaged entry is named on stderr and not used (the caller
+derives the value again and checks what it reads against its own spec types).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -59,9 +62,27 @@ class SpecCache:
             return {}
         return data if isinstance(data, dict) else {}
 
+    @staticmethod
+    def _digest(key: str, value: Any) -> str:
+        text = json.dumps([key, value], sort_keys=True, separators=(",", ":"))
+        return "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:20]
+
     def get(self, key: dict[str, Any]) -> Any | None:
-        """The value stored under ``key``, or None."""
-        return self._read().get(self._key(key))
+        """The value stored under ``key``, or None (also for an entry whose digest does not match, said once)."""
+        text = self._key(key)
+        entry = self._read().get(text)
+        if entry is None:
+            return None
+        if isinstance(entry, dict) and set(entry) == {"value", "digest"} and \
+                entry["digest"] == self._digest(text, entry["value"]):
+            return entry["value"]
+        self.refuse(key, "does not match its digest (edited or damaged)")
+        return None
+
+    def refuse(self, key: dict[str, Any], why: str) -> None:
+        """Say on stderr that the entry under ``key`` is not used, and why (the value is derived again)."""
+        print(f"pyfu: spec cache {self.path}: the entry for {self._key(key)[:120]} {why}; deriving it again",
+              file=sys.stderr)
 
     def put(self, key: dict[str, Any], value: Any) -> None:
         """Store ``value`` (JSON data) under ``key``; a cache that cannot be written is skipped silently."""
@@ -69,7 +90,8 @@ class SpecCache:
         if path is None:
             return
         data = self._read()
-        data[self._key(key)] = value
+        text = self._key(key)
+        data[text] = {"value": value, "digest": self._digest(text, value)}
         tmp: str | None = None
         try:
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -323,16 +323,30 @@ def timm_features(model: str, in_chans: int, out_indices: tuple[int, ...] | None
            "horizontal_octaves": horizontal_octaves, "timm": _timm_version(), "torch": torch.__version__,
            "code": source_digest(__file__)}
     cached = _SPEC_CACHE.get(key)
-    if isinstance(cached, dict):
-        try:
-            return TimmFeatures(tuple(cached["indices"]), tuple(cached["channels"]),
-                                tuple(tuple(s) for s in cached["strides"]))  # type: ignore[arg-type]
-        except (KeyError, TypeError):
-            pass  # a damaged entry: derive it again
+    if cached is not None:
+        features = _cached_features(cached)
+        if features is not None:
+            return features
+        _SPEC_CACHE.refuse(key, "is not a list of taps (int indices, positive channels, 2-int strides)")
     features = derive_features(model, in_chans, out_indices, horizontal_octaves)
     _SPEC_CACHE.put(key, {"indices": list(features.indices), "channels": list(features.channels),
                           "strides": [list(s) for s in features.strides]})
     return features
+
+
+def _cached_features(cached: Any) -> TimmFeatures | None:
+    """A cache entry as :class:`TimmFeatures` when it has the declared types and agreeing lengths, else None."""
+    def ints(value: Any, low: int) -> bool:
+        return isinstance(value, list) and all(type(v) is int and v >= low for v in value)
+
+    if not isinstance(cached, dict) or set(cached) != {"indices", "channels", "strides"}:
+        return None
+    indices, channels, strides = cached["indices"], cached["channels"], cached["strides"]
+    if not (ints(indices, 0) and ints(channels, 1) and isinstance(strides, list)
+            and all(ints(s, 1) and len(s) == 2 for s in strides)
+            and len(indices) == len(channels) == len(strides) > 0):
+        return None
+    return TimmFeatures(tuple(indices), tuple(channels), tuple((s[0], s[1]) for s in strides))
 
 
 def derive_features(model: str, in_chans: int, out_indices: tuple[int, ...] | None,
