@@ -119,6 +119,9 @@ def save_figure(figure: Any, path: str | Path, what: str = "picture", **savefig:
     return Path(path)
 
 
+_INSTALLED: list[bool] = []
+
+
 class Terminated(KeyboardInterrupt):
     """SIGTERM outside a training stage: unwinds like Ctrl-C, so temporaries are removed."""
 
@@ -140,4 +143,6 @@ def install_sigterm() -> None:
     while it runs); :func:`remove_temporaries` runs at exit whatever happens."""
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _on_sigterm)
-    atexit.register(remove_temporaries)
+    if not _INSTALLED:
+        atexit.register(remove_temporaries)
+        _INSTALLED.append(True)

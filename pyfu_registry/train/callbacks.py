@@ -13,11 +13,34 @@ The runner calls them in list order; each one owns one concern.
 from __future__ import annotations
 
 import sys
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 if TYPE_CHECKING:
-    from .engine import StageRunner
+    from ..recipe.schema import Recipe
+    from .config import StageConfig
+    from .distributed import DistContext
+    from .metrics_log import MetricsLog
     from .state import StageState
+
+
+class StageRunner(Protocol):
+    """What a callback uses of the stage runner (:class:`~.engine.StageRunner` is one); a protocol
+    here, so that this module does not import the engine that imports it."""
+
+    recipe: Recipe
+    config: StageConfig
+    ctx: DistContext
+    dir: Path
+    log: MetricsLog
+
+    def checkpoint(self, state: StageState, *, complete: bool, extra: dict[str, Any] | None = None) -> None: ...
+
+    def validate(self, state: StageState) -> None: ...
+
+    def check_ranks(self, state: StageState) -> dict[str, Any]: ...
+
+    def check_frozen(self, state: StageState) -> dict[str, str]: ...
 
 
 class Callback:
