@@ -74,10 +74,12 @@ def test_synthetic_data_on_a_read_only_file_system_exits_2(tmp_path, monkeypatch
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
-    monkeypatch.setattr(outputs.tempfile, "mkstemp", read_only)
-    assert main(["data", "synth", "--out", str(tmp_path / "d"), "--scans", "1", "--sequences", "00", "--beams", "16", "--columns", "128", "--image-size", "32x96", "--workers", "0"]) == 2
+    monkeypatch.setattr(outputs.os, "replace", read_only)  # the folder checks pass, the first file fails
+    assert main(["data", "synth", "--out", str(tmp_path / "d"), "--scans", "1", "--sequences", "00", "--beams", "16",
+                 "--columns", "128", "--image-size", "32x96", "--workers", "0"]) == 2
     err = capsys.readouterr().err
-    assert "Read-only file system" in err and str(tmp_path / "d") in err and "Traceback" not in err
+    assert "Read-only file system" in err and f"cannot write file {tmp_path / 'd'}/" in err and "Traceback" not in err
+    assert not _leftovers(tmp_path / "d")
 
 
 HOLD = """

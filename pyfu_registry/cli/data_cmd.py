@@ -142,7 +142,9 @@ def run_synth(args: argparse.Namespace) -> int:
                              seed=args.seed, scanner=ScannerConfig(beams=args.beams, columns=args.columns or 2048),
                              image_hw=args.image_size or (376, 1241))
     total = len(config.sequences) * config.scans
-    with tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
+    from ..locks import folder_lock
+
+    with folder_lock(args.out, "data synth --out"), tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
         if args.layout == "pandaset":
             stats = write_pandaset(args.out, config, overwrite=args.overwrite, progress=bar.update)
         else:
