@@ -87,3 +87,12 @@ def test_the_study_stop_message_names_the_real_way_to_continue(tiny_root, tmp_pa
     finally:
         timer.cancel()
     assert "--resume" not in str(caught.value)
+
+
+def test_study_seeds_are_bounded_before_anything_trains():
+    from pyfu_registry.errors import PyfuError
+    from pyfu_registry.study import parse_seeds
+
+    assert parse_seeds("0,1") == [0, 1]
+    with pytest.raises(PyfuError, match=r"\[0, 2\*\*32\)"):
+        parse_seeds(f"0,{10**20}")

@@ -60,6 +60,9 @@ class StudyFile(_Strict):
     def _distinct(cls, seeds: list[int]) -> list[int]:
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"seeds repeat: {seeds}")
+        out_of_range = [s for s in seeds if not 0 <= s < 2**32]
+        if out_of_range:
+            raise ValueError(f"seeds {out_of_range} are outside [0, 2**32) (what train.seed accepts)")
         return seeds
 
 
@@ -102,8 +105,8 @@ def parse_seeds(text: str) -> list[int]:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise PyfuError(f"--seeds {text!r}: give comma-separated integers, e.g. --seeds 0,1,2") from None
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise PyfuError(f"--seeds {text!r}: give one or more distinct integers")
+    if not seeds or len(set(seeds)) != len(seeds) or not all(0 <= s < 2**32 for s in seeds):
+        raise PyfuError(f"--seeds {text!r}: give one or more distinct integers in [0, 2**32)")
     return seeds
 
 
