@@ -155,8 +155,8 @@ class StageRunner:
         with ExitStack() as stack:
             if self.in_store:
                 hold_lock(stack, self.ctx, self.dir, f"stage store entry of stage {self.config.name!r}", wait=True)
-            return self.run_locked()
-        raise AssertionError("unreachable")  # pragma: no cover
+            result = self.run_locked()
+        return result
 
     def run_locked(self) -> StageResult:
         """Skip (finished), or set up, restore or start, loop, and finish the stage."""
@@ -539,9 +539,9 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
         with ExitStack() as stack:
             if store is None:  # a stage-store entry is locked by the stage that writes it (StageRunner.run)
                 hold_lock(stack, ctx, work_dir, "--out (train.out_dir)")
-            return _train_stages(recipe, indices, work_dir, store, ctx, resume=resume, overwrite=overwrite,
-                                 stop_after=stop_after, model_factory=model_factory, data=data, where=where)
-        raise AssertionError("unreachable")  # pragma: no cover
+            results = _train_stages(recipe, indices, work_dir, store, ctx, resume=resume, overwrite=overwrite,
+                                    stop_after=stop_after, model_factory=model_factory, data=data, where=where)
+        return results
     except (RuntimeError, OSError) as error:
         if ctx.enabled and collective_failure(error):
             where["lost"] = "yes"  # leaving the group would wait on the lost rank too
