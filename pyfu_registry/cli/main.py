@@ -73,10 +73,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except Terminated:
         print("pyfu: terminated (SIGTERM); files being written were removed, finished ones kept", file=sys.stderr)
+        _exiting(argv)
         return 143
     except KeyboardInterrupt:
         print("pyfu: interrupted", file=sys.stderr)
+        _exiting(argv)
         return 130
+
+
+def _exiting(argv: Sequence[str] | None) -> None:
+    """The command line's process is stopping after an interrupt: a further Ctrl-C or SIGTERM would
+    only break the interpreter's own clean-up (a traceback from an exit hook), so it is ignored.
+    Not when ``main`` is called with arguments from Python (tests, embedding)."""
+    if argv is None:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 if __name__ == "__main__":
