@@ -169,7 +169,9 @@ def test_the_range_image_for_knn_is_the_projections(tiny_root):
     from data_fixtures import tiny_data_config
     from pyfu_registry.inference import projected_range
 
-    dataset = build_dataset(tiny_data_config(tiny_root), "valid", "fusion", None)
+    # The training fixtures' data set has 32x96 images (a mismatched size is refused, not padded).
+    dataset = build_dataset(tiny_data_config(tiny_root, camera_image={"height": 32, "width": 96}), "valid", "fusion",
+                            None)
     samples = [{k: v.numpy() if isinstance(v, torch.Tensor) else v for k, v in dataset[i].items()}
                for i in range(len(dataset))]
     for sample in samples:
