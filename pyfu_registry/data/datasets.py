@@ -509,11 +509,13 @@ class CameraDataset(Dataset):
             if raw.shape != image.shape[:2]:
                 raise DataError(f"{label_path}: label size {raw.shape} differs from image size {image.shape[:2]}")
             labels = self.labels.map_labels(raw, source=label_path, strict=True)
+        if self.kind != "kitti_semantic":  # the benchmark's images differ in size and are padded (documented)
+            check_camera_size(image.shape, (self.config.camera_image.height, self.config.camera_image.width),
+                              image_path)
         a = self.augment
         if a["flip"] or a["blur"] or a["crop"] is not None or a["rotation_deg"]:
             image, labels = augment_camera(image, labels, _rng(), flip=a["flip"], blur=a["blur"],
                                            crop=a["crop"], rotation_deg=a["rotation_deg"])
-        check_camera_size(image.shape, (self.config.camera_image.height, self.config.camera_image.width), image_path)
         if a["crop"] is None:
             image, labels = fit_camera(image, labels, (self.config.camera_image.height, self.config.camera_image.width))
         return {
