@@ -73,23 +73,32 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     except Terminated:
         print("pyfu: terminated (SIGTERM); files being written were removed, finished ones kept", file=sys.stderr)
-        _exiting(argv)
-        return 143
+        return _exiting(argv, 143)
     except KeyboardInterrupt:
         print("pyfu: interrupted", file=sys.stderr)
-        _exiting(argv)
-        return 130
+        return _exiting(argv, 130)
 
 
-def _exiting(argv: Sequence[str] | None) -> None:
-    """The command line's process is stopping after an interrupt: a further Ctrl-C or SIGTERM would
-    only break the interpreter's own clean-up (a traceback from an exit hook), so it is ignored.
-    Not when ``main`` is called with arguments from Python (tests, embedding)."""
-    if argv is None:
-        import signal
+def _exiting(argv: Sequence[str] | None, status: int) -> int:
+    """The command line's process stops after an interrupt: everything of ours was unwound (files
+    being written removed, locks released), so it exits now, ignoring further signals and skipping
+    the interpreter's tear-down of a half-run step (torch's exit hooks can abort or print a traceback
+    there). Called with arguments from Python (tests, embedding), it just returns ``status``."""
+    if argv is not None:
+        return status
+    import signal
 
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from ..outputs import remove_temporaries
+
+    remove_temporaries()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 if __name__ == "__main__":
