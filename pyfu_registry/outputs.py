@@ -54,19 +54,24 @@ def prepare_output_dir(path: str | Path, what: str = "--out") -> Path:
 _LIVE: set[Path] = set()
 
 
-def _umask() -> int:
+def current_umask() -> int:
+    """This process's umask (read by setting it and putting it back)."""
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
 
-def _cause(error: BaseException) -> str:
+def error_cause(error: BaseException) -> str:
+    """An OS error as its message; a disk-full or failed write inside a library's writer (torch
+    reports them as RuntimeError) named as such."""
     for item in (error, error.__cause__, error.__context__):
         if isinstance(item, OSError) and item.strerror:
             return item.strerror
     text = str(error)
     if "No space left" in text:
         return os.strerror(errno.ENOSPC)
+    if "file write failed" in text:
+        return "the write failed (is the disk full?)"
     return text.splitlines()[0] if text else type(error).__name__
 
 
@@ -83,17 +88,17 @@ def guarded_path(path: str | Path, what: str = "file") -> Iterator[Path]:
         handle, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
         os.close(handle)
     except OSError as error:
-        raise OutputError(f"cannot write {what} {path}: {_cause(error)}") from error
+        raise OutputError(f"cannot write {what} {path}: {error_cause(error)}") from error
     tmp = Path(name)
     _LIVE.add(tmp)
     try:
         try:
             yield tmp
-            os.chmod(tmp, 0o666 & ~_umask())
+            os.chmod(tmp, 0o666 & ~current_umask())
             os.replace(tmp, path)
         except OSError as error:
             kept = "its previous content is unchanged" if path.is_file() else "nothing was written"
-            raise OutputError(f"cannot write {what} {path}: {_cause(error)}; {kept}") from error
+            raise OutputError(f"cannot write {what} {path}: {error_cause(error)}; {kept}") from error
     finally:
         _LIVE.discard(tmp)
         tmp.unlink(missing_ok=True)

@@ -9,7 +9,6 @@ every rank (torch, CUDA, numpy, python — as tensors and lists), iteration and 
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import json
 import os
@@ -25,6 +24,8 @@ import torch
 from torch import nn
 
 from ..errors import PyfuError
+from ..outputs import current_umask
+from ..outputs import error_cause as _cause
 from .freeze import in_scope, top_level
 
 FORMAT = "pyfu-checkpoint/1"
@@ -94,13 +95,6 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     return path
 
 
-def current_umask() -> int:
-    """This process's umask (read by setting it and putting it back)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
 def payload_digest(payload: Mapping[str, Any]) -> str:
     """SHA-256 over ``payload`` without its digest: keys in order, every value, every tensor's dtype,
     shape and bytes. A flipped byte anywhere (weights, optimizer, recipe) changes it."""
@@ -139,18 +133,6 @@ def verify_digest(payload: Mapping[str, Any], path: Path) -> None:
         raise CheckpointError(f"checkpoint {path} is corrupt: its content does not match its digest "
                               f"(recorded {recorded[:19]}..., content {actual[:19]}...); retrain the stage "
                               "or restore the file")
-
-
-def _cause(error: BaseException) -> str:
-    """An OS error as its message (a disk-full error inside torch's writer named as such)."""
-    for item in (error, error.__cause__, error.__context__):
-        if isinstance(item, OSError) and item.strerror:
-            return item.strerror
-    if "No space left" in str(error):
-        return os.strerror(errno.ENOSPC)
-    if "file write failed" in str(error):
-        return "the write failed (is the disk full?)"
-    return str(error).splitlines()[0] if str(error) else type(error).__name__
 
 
 def resolve_checkpoint_path(path: str | Path) -> Path:
