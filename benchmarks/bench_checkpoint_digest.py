@@ -63,12 +63,18 @@ def main() -> None:
         plain, guarded = Path(folder) / "plain.pt", Path(folder) / "checkpoint.pt"
         rows: dict[str, list[float]] = {k: [] for k in ("torch.save", "save_checkpoint", "torch.load",
                                                         "load_checkpoint", "payload_digest")}
-        for _ in range(args.runs):
-            rows["torch.save"].append(timed(lambda: torch.save(payload, plain)))
-            rows["save_checkpoint"].append(timed(lambda: save_checkpoint(guarded, payload)))
-            rows["torch.load"].append(timed(lambda: torch.load(guarded, map_location="cpu", weights_only=True)))
-            rows["load_checkpoint"].append(timed(lambda: load_checkpoint(guarded)))
-            rows["payload_digest"].append(timed(lambda: payload_digest(payload)))
+        save_checkpoint(guarded, payload)
+        torch.load(guarded, map_location="cpu", weights_only=True)  # the file in the page cache for both sides
+        sides = {
+            "torch.save": lambda: torch.save(payload, plain),
+            "save_checkpoint": lambda: save_checkpoint(guarded, payload),
+            "torch.load": lambda: torch.load(guarded, map_location="cpu", weights_only=True),
+            "load_checkpoint": lambda: load_checkpoint(guarded),
+            "payload_digest": lambda: payload_digest(payload),
+        }
+        for run in range(args.runs):  # round robin, the order reversed every other round
+            for name in (list(sides) if run % 2 == 0 else list(reversed(sides))):
+                rows[name].append(timed(sides[name]))
     median = {k: statistics.median(v) for k, v in rows.items()}
     for name, value in median.items():
         print(f"{name:16} {value * 1000:9.1f} ms  (median of {args.runs}; {size / 2**20 / value:7.0f} MiB/s)")
