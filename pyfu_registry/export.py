@@ -18,7 +18,6 @@ are imported only here.
 
 from __future__ import annotations
 
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from .graph.assemble import assemble
 from .graph.guard import ContractBroken
 from .graph.modules import PyFuModel
 from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
+from .outputs import guarded_path
 from .recipe.schema import Recipe
 from .registry import Registry
 
@@ -113,7 +113,7 @@ def example_inputs(plan: GraphPlan, names: Sequence[str], batch: int, seed: int 
 
 
 def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None = None,
-               need_fusion: bool = True) -> tuple[GraphPlan, PyFuModel, str]:
+               need_fusion: bool = True, accept_recipe_change: bool = False) -> tuple[GraphPlan, PyFuModel, str]:
     """The recipe's model in eval mode with ``checkpoint`` loaded as ``pyfu eval`` loads it, or
     random weights without one; the plan names the plugins, the label names the weights."""
     plan = validate_recipe(recipe, registry)
@@ -121,7 +121,8 @@ def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None
         return plan, assemble(plan).eval(), "random"
     from .inference import load_trained_model  # the one loading path shared with eval and predict
 
-    loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan))
+    loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan),
+                                accept_recipe_change=accept_recipe_change)
     if need_fusion and loaded.model.fusion_network is not None and not loaded.fused_available:
         raise ExportError(f"checkpoint {checkpoint} holds only {', '.join(loaded.modules)} (stage "
                           f"{loaded.stage or '?'}): no trained fusion network to export; use --no-camera for the "
@@ -139,7 +140,7 @@ def graph_names(model: PyFuModel, use_camera: bool) -> tuple[tuple[str, ...], tu
 def export_onnx(
     recipe: Recipe, out: str | Path, *, checkpoint: str | None = None, use_camera: bool = True, batch: int = 1,
     opset: int | None = None, optimize: bool = True, tolerance: float = DEFAULT_TOLERANCE,
-    check_batch: int | None = None, registry: Registry | None = None,
+    check_batch: int | None = None, registry: Registry | None = None, accept_recipe_change: bool = False,
 ) -> ExportReport:
     """Export ``recipe``'s model to ``out`` (ONNX, dynamic batch), traced at ``batch``, and check
     it with onnxruntime at ``check_batch`` (default ``batch + 1``, so the dynamic batch is
@@ -152,16 +153,16 @@ def export_onnx(
     if not target.parent.is_dir():
         raise ExportError(f"output folder {target.parent} does not exist")
     onnxruntime = _import_onnxruntime()
-    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera)
+    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera,
+                                      accept_recipe_change=accept_recipe_change)
     input_names, output_names = graph_names(model, use_camera)
     graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
     inputs = example_inputs(plan, input_names, batch)
     check_at = check_batch or batch + 1
     log = export_log(target)
     log.write_text(f"pyfu export {target}: torch {torch.__version__}, onnxruntime {onnxruntime.__version__}\n")
-    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     try:
-        with captured_output(log):
+        with guarded_path(target, "ONNX file") as tmp, captured_output(log):  # tmp removed on any exit, SIGTERM too
             program = _export_program(graph, plan, inputs, output_names, opset, optimize, onnxruntime)
             program.save(str(tmp), external_data=False)
             check_inputs = example_inputs(plan, input_names, check_at, seed=1)
@@ -171,15 +172,12 @@ def export_onnx(
                 raise
             except Exception as error:  # noqa: BLE001 - onnxruntime refuses the file (a pinned batch size)
                 raise _diagnose(graph, plan, tuple(inputs.values()), error, onnxruntime) from None
-        if not diff <= tolerance:  # also refuses NaN
-            raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
-                              f"{tolerance:g}); the file was not written")
-        os.replace(tmp, target)
+            if not diff <= tolerance:  # also refuses NaN
+                raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "
+                                  f"{tolerance:g}); the file was not written")
     except PyfuError as error:  # the same error, with the log named (a plain message for any other kind)
         kind = type(error) if type(error) in (PluginError, ExportError, ContractBroken) else ExportError
         raise kind(f"{error}\n  the exporter's log: {log}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
     return ExportReport(
         file=str(target), inputs=_tensor_infos(input_names, inputs.values()),
         outputs=_tensor_infos(output_names, _eager(graph, inputs)), max_abs_diff=diff,

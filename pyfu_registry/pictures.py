@@ -13,7 +13,7 @@ import numpy as np
 from .inference import ScanPrediction
 from .palette import colourise, picture_colours
 from .specs import Crop
-from .train.plots import save_figure
+from .outputs import save_figure
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
@@ -135,7 +135,7 @@ def scan_figure(scan: ScanPrediction, labels: Any, crop: Crop, out_path: Path, *
     fig.legend(handles=handles, loc="center left", bbox_to_anchor=(0.81, 0.5), fontsize=8, title="classes",
                frameon=False)
     fig.suptitle(title, fontsize=11)
-    return save_figure(fig, out_path, dpi=100)
+    return save_figure(fig, out_path, "picture", dpi=100)
 
 
 def spread_indices(total: int, count: int) -> list[int]:

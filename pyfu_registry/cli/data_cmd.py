@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data.beam_tables import BEAM_TABLES
-from ..errors import DataError
+from ..errors import DataError, PyfuError
 
 #: Sensor axes that can be yaw 0 (geometry.spherical.FORWARD_AXES; not imported: it pulls in torch).
 FORWARD_AXES = ("+x", "-x", "+y", "-y")
@@ -180,7 +180,9 @@ def run_synth(args: argparse.Namespace) -> int:
                              seed=args.seed, scanner=ScannerConfig(beams=args.beams, columns=args.columns or 2048),
                              image_hw=args.image_size or (376, 1241))
     total = len(config.sequences) * config.scans
-    with tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
+    from ..locks import folder_lock
+
+    with folder_lock(args.out, "data synth --out"), tqdm(total=total, unit="scan", desc="pyfu data synth") as bar:
         if args.layout == "pandaset":
             stats = write_pandaset(args.out, config, overwrite=args.overwrite, progress=bar.update)
         else:
@@ -256,6 +258,10 @@ def run_overlap(args: argparse.Namespace) -> int:
     from ..geometry.camera import overlap_crop_from_scans
     from ..specs import Crop
 
+    if args.max_scans < 1:
+        raise PyfuError(f"--max-scans must be at least 1, got {args.max_scans}")
+    if args.margin < 0:
+        raise PyfuError(f"--margin must be 0 or more pixels, got {args.margin}")
     sequences = [s for item in args.sequences for s in item.split(",") if s]
     view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
     axes: list = []
@@ -312,6 +318,22 @@ def _panel(image: np.ndarray, width: int, title: str, min_row_px: int = 1) -> np
     return np.concatenate([bar, panel], axis=0)
 
 
+def check_render_arguments(args: argparse.Namespace) -> None:
+    """Refuse a ``--out`` that is a folder or names no picture format, a bad ``--overlap`` or ``--frame``."""
+    out = Path(args.out)
+    if out.is_dir():
+        raise PyfuError(f"--out {out} is a folder; name the picture file, e.g. {out / 'frame.png'}")
+    if out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        raise PyfuError(f"--out {out}: name a .png or .jpg file (the extension picks the format)")
+    if args.frame < 0:
+        raise PyfuError(f"--frame must be 0 or more, got {args.frame}")
+    if args.overlap:
+        parts = args.overlap.split(",")
+        if len(parts) != 4 or not all(p.strip().isdigit() for p in parts) or int(parts[2]) < 1 or int(parts[3]) < 1:
+            raise PyfuError(f"--overlap {args.overlap!r}: give TOP,LEFT,HEIGHT,WIDTH as whole pixels, "
+                            "HEIGHT and WIDTH at least 1")
+
+
 def run_render(args: argparse.Namespace) -> int:
     import cv2  # here, not at start-up of every command
 
@@ -322,6 +344,7 @@ def run_render(args: argparse.Namespace) -> int:
     from ..geometry.camera import project_to_image
     from ..palette import colourise  # distinct class colours, as in every picture
 
+    check_render_arguments(args)
     labels_cfg = load_label_config(args.config)
     paths = frame_paths(args.dataset, args.sequence, args.frame)
     points = read_scan(paths.scan)

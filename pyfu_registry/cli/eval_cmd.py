@@ -31,7 +31,7 @@ def _eval(args: argparse.Namespace) -> int:
     recipe = recipe_from_args(args)
     report = evaluate(recipe, args.checkpoint, split=args.split, batch_size=args.batch_size, knn=not args.no_knn,
                       max_batches=args.max_batches, use_camera=not args.no_camera,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, accept_recipe_change=args.accept_recipe_change)
     if args.json:
         print_json(report)
     else:

@@ -75,6 +75,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if disabled:
         current = [n for n in os.environ.get(DISABLE_ENV, "").split(",") if n]
         os.environ[DISABLE_ENV] = ",".join(current + disabled)
+    from ..outputs import Terminated, install_sigterm
+
+    install_sigterm()  # SIGTERM unwinds like Ctrl-C: no temporary file is left behind
     try:
         return int(args.func(args) or 0)
     except PyfuError as error:
@@ -83,9 +86,34 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into head & co.: not an error
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - silence the interpreter's flush at exit
         return 0
+    except Terminated:
+        print("pyfu: terminated (SIGTERM); files being written were removed, finished ones kept", file=sys.stderr)
+        return _exiting(argv, 143)
     except KeyboardInterrupt:
         print("pyfu: interrupted", file=sys.stderr)
-        return 130
+        return _exiting(argv, 130)
+
+
+def _exiting(argv: Sequence[str] | None, status: int) -> int:
+    """The command line's process stops after an interrupt: everything of ours was unwound (files
+    being written removed, locks released), so it exits now, ignoring further signals and skipping
+    the interpreter's tear-down of a half-run step (torch's exit hooks can abort or print a traceback
+    there). Called with arguments from Python (tests, embedding), it just returns ``status``."""
+    if argv is not None:
+        return status
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    from ..outputs import remove_temporaries
+
+    remove_temporaries()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 if __name__ == "__main__":

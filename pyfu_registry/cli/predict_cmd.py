@@ -34,7 +34,7 @@ def _predict(args: argparse.Namespace) -> int:
     recipe = recipe_from_args(args)
     summary = predict(recipe, args.checkpoint, args.out, split=args.split, pictures=args.pictures,
                       use_camera=not args.no_camera, max_pictures=args.max_pictures, batch_size=args.batch_size,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, accept_recipe_change=args.accept_recipe_change)
     if args.json:
         print_json(summary)
     else:

@@ -3,8 +3,6 @@ that name the file at fault (missing, a directory, undecodable)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -13,6 +11,7 @@ import cv2
 import numpy as np
 
 from ..errors import DataError
+from ..outputs import guarded_path, write_bytes_guarded
 
 # OpenCV runs single-threaded in this process and so in every DataLoader worker forked from it. A
 # worker forked while OpenCV's thread pool is alive hangs at its first call that touches the pool
@@ -23,20 +22,10 @@ cv2.setNumThreads(1)
 
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; on success it is renamed to ``path``.
-
-    A reader never sees a half-written file: the rename is atomic on POSIX file systems.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(handle)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Yield a temporary path next to ``path``; on success it is renamed to ``path``: the one guarded
+    write path (:func:`~pyfu_registry.outputs.guarded_path`; a failed write names the file, exit 2)."""
+    with guarded_path(path) as tmp:
+        yield tmp
 
 
 def file_problem(path: str | Path, what: str) -> str | None:
@@ -68,8 +57,7 @@ def read_file_bytes(path: str | Path, what: str) -> bytes:
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+    write_bytes_guarded(path, data)
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:
@@ -85,10 +73,22 @@ def write_image_atomic(path: str | Path, image: np.ndarray) -> None:
     write_bytes_atomic(path, encoded.tobytes())
 
 
+def check_image_complete(data: bytes, path: str | Path) -> None:
+    """Refuse a JPEG without its end-of-image marker or a PNG without its ``IEND`` chunk (a truncated
+    file, which decoders half decode with a warning only); other formats are left to the decoder."""
+    if data[:3] == b"\xff\xd8\xff" and b"\xff\xd9" not in data[-64:]:
+        raise DataError(f"{path}: JPEG image is truncated or corrupt (no end-of-image marker; "
+                        f"{len(data)} bytes)")
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in data[-12:]:
+        raise DataError(f"{path}: PNG image is truncated or corrupt (no IEND chunk; {len(data)} bytes)")
+
+
 def read_image(path: str | Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
-    """Read an image with OpenCV; a missing or unreadable file is a :class:`DataError` naming it."""
-    path = require_file(path, "image file")
-    image = cv2.imread(str(path), flags)
+    """Read an image with OpenCV; a missing, truncated (:func:`check_image_complete`) or undecodable
+    file is a :class:`DataError` naming it."""
+    data = read_file_bytes(path, "image file")
+    check_image_complete(data, path)
+    image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     if image is None:
         raise DataError(f"{path}: image file cannot be decoded")
     return image

@@ -97,7 +97,7 @@ def plot_study(name: str, rows: list[Row], runs: list[RunRecord], seeds: list[in
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..train.plots import save_figure
+    from ..outputs import save_figure
 
     fig, ax = plt.subplots(figsize=(1.6 * len(rows) + 2.5, 4.2))
     xs = list(range(len(rows)))
@@ -114,4 +114,4 @@ def plot_study(name: str, rows: list[Row], runs: list[RunRecord], seeds: list[in
     low = min(min(100 * r.miou for r in runs if r.seed in seeds), min(r.miou.mean - r.miou.std for r in rows))
     ax.set_ylim(max(0.0, low - 5), None)
     fig.tight_layout()
-    return save_figure(fig, out_path, dpi=110)
+    return save_figure(fig, out_path, "study picture", dpi=110)

@@ -1,4 +1,5 @@
-"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)`` only.
+"""Checkpoints: written atomically, read with ``torch.load(weights_only=True)`` only, and carrying a
+digest of their whole content (every tensor's bytes, every value) verified on every load.
 
 A checkpoint holds tensors and primitive containers only (no pickled objects): the model state
 of the parts a stage hands on, the resolved recipe (plain dict and YAML text), plugin
@@ -8,7 +9,8 @@ every rank (torch, CUDA, numpy, python — as tensors and lists), iteration and 
 
 from __future__ import annotations
 
-import errno
+import hashlib
+import json
 import os
 import random
 import tempfile
@@ -22,10 +24,15 @@ import torch
 from torch import nn
 
 from ..errors import PyfuError
+from ..outputs import current_umask
+from ..outputs import error_cause as _cause
 from .freeze import in_scope, top_level
 
 FORMAT = "pyfu-checkpoint/1"
 FILENAME = "checkpoint.pt"
+
+#: The payload key of the content digest (``sha256:<hex>`` over everything else, :func:`payload_digest`).
+DIGEST_KEY = "digest"
 
 
 class CheckpointError(PyfuError):
@@ -69,10 +76,14 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     except OSError as error:
         raise CheckpointWriteError(f"cannot write checkpoint {path}: {_cause(error)}") from error
     try:
+        content = {k: v for k, v in payload.items() if k != DIGEST_KEY}
+        content["format"] = FORMAT
+        content[DIGEST_KEY] = payload_digest(content)
         with os.fdopen(fd, "wb") as handle:
-            torch.save(dict(payload, format=FORMAT), handle)
+            torch.save(content, handle)
             handle.flush()
             os.fsync(handle.fileno())
+        os.chmod(tmp, 0o666 & ~current_umask())  # like any other output, not mkstemp's 0600
         os.replace(tmp, path)
     except (OSError, RuntimeError) as error:  # torch reports a failed write as RuntimeError (inline_container)
         Path(tmp).unlink(missing_ok=True)
@@ -84,16 +95,44 @@ def save_checkpoint(path: str | Path, payload: Mapping[str, Any]) -> Path:
     return path
 
 
-def _cause(error: BaseException) -> str:
-    """An OS error as its message (a disk-full error inside torch's writer named as such)."""
-    for item in (error, error.__cause__, error.__context__):
-        if isinstance(item, OSError) and item.strerror:
-            return item.strerror
-    if "No space left" in str(error):
-        return os.strerror(errno.ENOSPC)
-    if "file write failed" in str(error):
-        return "the write failed (is the disk full?)"
-    return str(error).splitlines()[0] if str(error) else type(error).__name__
+def payload_digest(payload: Mapping[str, Any]) -> str:
+    """SHA-256 over ``payload`` without its digest: keys in order, every value, every tensor's dtype,
+    shape and bytes. A flipped byte anywhere (weights, optimizer, recipe) changes it."""
+    digest = hashlib.sha256()
+    _feed(digest, {k: v for k, v in payload.items() if k != DIGEST_KEY})
+    return "sha256:" + digest.hexdigest()
+
+
+def _feed(digest: Any, value: Any) -> None:
+    if isinstance(value, torch.Tensor):
+        flat = value.detach().to("cpu").contiguous().reshape(-1)
+        digest.update(f"T{flat.dtype}{tuple(value.shape)}|".encode())
+        if flat.numel():
+            digest.update(memoryview(flat.view(torch.uint8).numpy()))
+    elif isinstance(value, dict):
+        digest.update(f"D{len(value)}|".encode())
+        for key in sorted(value, key=lambda k: (type(k).__name__, str(k))):
+            digest.update(f"K{type(key).__name__}:{key!s}|".encode())
+            _feed(digest, value[key])
+    elif isinstance(value, (list, tuple)):
+        digest.update(f"L{len(value)}|".encode())
+        for item in value:
+            _feed(digest, item)
+    else:
+        digest.update(f"V{json.dumps(value)}|".encode())
+
+
+def verify_digest(payload: Mapping[str, Any], path: Path) -> None:
+    """Refuse a checkpoint without a digest or whose content does not match it (flipped bytes, edits)."""
+    recorded = payload.get(DIGEST_KEY)
+    if not isinstance(recorded, str):
+        raise CheckpointError(f"checkpoint {path} records no content digest (written by an older pyfu or by "
+                              "another tool), so its content cannot be checked: retrain it or train into a new folder")
+    actual = payload_digest(payload)
+    if actual != recorded:
+        raise CheckpointError(f"checkpoint {path} is corrupt: its content does not match its digest "
+                              f"(recorded {recorded[:19]}..., content {actual[:19]}...); retrain the stage "
+                              "or restore the file")
 
 
 def resolve_checkpoint_path(path: str | Path) -> Path:
@@ -103,7 +142,8 @@ def resolve_checkpoint_path(path: str | Path) -> Path:
 
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True`` (tensors and primitives only) onto the CPU."""
+    """Read a checkpoint with ``weights_only=True`` (tensors and primitives only) onto the CPU and
+    verify its content digest (:func:`verify_digest`)."""
     path = resolve_checkpoint_path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -113,6 +153,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} cannot be read safely: {error}") from error
     if not isinstance(payload, dict) or payload.get("format") != FORMAT or "model" not in payload:
         raise CheckpointError(f"{path} is not a pyfu checkpoint (format {FORMAT})")
+    verify_digest(payload, path)
     return payload
 
 

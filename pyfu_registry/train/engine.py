@@ -14,6 +14,7 @@ import random
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,9 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
+from ..data.digest import data_digest
 from ..errors import PyfuError
+from ..locks import LockHeld, folder_lock
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
 from ..status_lines import say_progress
@@ -32,7 +35,8 @@ from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
 from .config import StageConfig
 from .data_feed import DataSource, ResumableSampler, augment_options, to_device
-from .distributed import DistContext, any_rank, barrier, check_identical, gather_objects, init_distributed, shutdown
+from .distributed import (DistContext, RankLost, any_rank, barrier, check_identical, collective_failure, gather_objects,
+                          init_distributed, lost_rank_message, shutdown)
 from .fingerprint import StageFingerprint
 from .freeze import float_checksum, module_digests, set_train_mode, trainable_parameters
 from .handover import HandOver, freeze, hand_over
@@ -51,9 +55,6 @@ from .validation import class_names, format_valid, stage_num_classes, validate_s
 from .workers import original_errors
 
 ModelFactory = Callable[[Recipe], nn.Module]
-
-#: The former name of :class:`DataSource`, kept while other modules move over.
-DataHooks = DataSource
 
 
 class FrozenModuleChanged(PyfuError):
@@ -152,6 +153,15 @@ class StageRunner:
     # -- run ------------------------------------------------------------------------------------
 
     def run(self) -> StageResult:
+        """In the stage store, hold the entry's lock (waiting for another run training it), then
+        :meth:`run_locked`."""
+        with ExitStack() as stack:
+            if self.in_store:
+                hold_lock(stack, self.ctx, self.dir, f"stage store entry of stage {self.config.name!r}", wait=True)
+            result = self.run_locked()
+        return result
+
+    def run_locked(self) -> StageResult:
         """Skip (finished), or set up, restore or start, loop, and finish the stage."""
         resumed = own_checkpoint(self.place, resume=self.resume, overwrite=self.overwrite, in_store=self.in_store)
         if resumed is not None and resumed.complete:
@@ -254,8 +264,10 @@ class StageRunner:
                            fingerprint=self.fingerprint)
 
     def _say_interrupted(self, signal_name: str, state: StageState) -> None:
+        how = ("run the same command again (the stage store resumes it)" if self.in_store
+               else "continue with --resume")
         message = (f"{signal_name}: stage {self.config.name!r} stopped at iteration {state.iteration} with a checkpoint "
-                   f"in {self.ckpt_path}; continue with --resume")
+                   f"in {self.ckpt_path}; {how}")
         if self.ctx.is_main:
             print(f"pyfu: {message}", file=sys.stderr)
         raise TrainingInterrupted(message)
@@ -415,7 +427,7 @@ class StageRunner:
         if self.config.class_weights == "none":
             return None
         data = self.recipe.data
-        fingerprint = {"dataset": data.dataset, "root": str(Path(data.root).resolve()),
+        fingerprint = {"dataset": data.dataset, "root": str(Path(data.root).resolve()), "data": data_digest(data.root),
                        "sequences": list(data.train_sequences), "range": [data.range_image.height, data.range_image.width],
                        "camera": [data.camera_image.height, data.camera_image.width],
                        "crop": data.overlap.model_dump(), "target": stage.name, "num_classes": num_classes}
@@ -492,6 +504,20 @@ class StageRunner:
 
 # --- entry point -------------------------------------------------------------------------------
 
+def hold_lock(stack: ExitStack, ctx: DistContext, folder: Path, what: str, *, wait: bool = False) -> None:
+    """Rank 0 takes ``folder``'s lock into ``stack`` (:mod:`..locks`); every rank learns whether it
+    could, and raises :class:`LockHeld` if not (rank 0's names the holder)."""
+    refused: PyfuError | None = None
+    if ctx.is_main:
+        try:
+            stack.enter_context(folder_lock(folder, what, wait=wait))
+        except PyfuError as error:
+            refused = error
+    if any_rank(ctx, refused is not None):
+        raise refused or LockHeld(f"rank 0 could not lock {what} {folder}")
+    barrier(ctx)
+
+
 def select_stages(recipe: Recipe, names: Sequence[str] | None) -> list[int]:
     """Indices (recipe order) of the stages to run; all when ``names`` is None."""
     available = [s.name for s in recipe.train.stages]
@@ -524,32 +550,54 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
     indices = select_stages(recipe, stages)
     store = Path(stage_store) if stage_store is not None else None
     work_dir = store if store is not None else Path(out_dir or recipe.train.out_dir)
-    ctx = init_distributed(recipe.train.device)
+    ctx = init_distributed(recipe.train.device, recipe.train.collective_timeout_min)
+    where = {"stage": "set-up"}
     try:
-        precision = parse_precision(recipe.train.precision, ctx.device)
-        if recipe.train.threads:
-            torch.set_num_threads(recipe.train.threads)
         if ctx.is_main:
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
-        model_factory = model_factory or default_model_factory
-        data = data or DataSource.default()
-        from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
-
-        preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
-                         ctx.device)
-        results = []
-        for index in indices:
-            place = stage_place(recipe, index, work_dir, store, ctx.device.type)
-            runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
-                                 stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
-                                 in_store=store is not None, run_dir=Path(out_dir or recipe.train.out_dir))
-            result = runner.run()
-            results.append(result)
-            if not result.complete:
-                break
+        with ExitStack() as stack:
+            if store is None:  # a stage-store entry is locked by the stage that writes it (StageRunner.run)
+                hold_lock(stack, ctx, work_dir, "--out (train.out_dir)")
+            results = _train_stages(recipe, indices, work_dir, store, ctx, resume=resume, overwrite=overwrite,
+                                    stop_after=stop_after, model_factory=model_factory, data=data, where=where,
+                                    run_dir=Path(out_dir or recipe.train.out_dir))
         return results
+    except (RuntimeError, OSError) as error:
+        if ctx.enabled and collective_failure(error):
+            where["lost"] = "yes"  # leaving the group would wait on the lost rank too
+            message = lost_rank_message(ctx, where["stage"], error, recipe.train.collective_timeout_min)
+            raise RankLost(message) from None
+        raise
     finally:
-        shutdown(ctx)
+        if "lost" not in where:
+            shutdown(ctx)
+
+
+def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Path | None, ctx: DistContext, *,
+                  resume: bool, overwrite: bool, stop_after: int | None, model_factory: ModelFactory | None,
+                  data: DataSource | None, where: dict[str, str], run_dir: Path) -> list[StageResult]:
+    """The body of :func:`train`, with the output folder locked; ``run_dir`` is the run's own folder (loggers)."""
+    precision = parse_precision(recipe.train.precision, ctx.device)
+    if recipe.train.threads:
+        torch.set_num_threads(recipe.train.threads)
+    model_factory = model_factory or default_model_factory
+    data = data or DataSource.default()
+    from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
+
+    preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
+                     ctx.device)
+    results = []
+    for index in indices:
+        where["stage"] = recipe.train.stages[index].name
+        place = stage_place(recipe, index, work_dir, store, ctx.device.type)
+        runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
+                             stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
+                             in_store=store is not None, run_dir=run_dir)
+        result = runner.run()
+        results.append(result)
+        if not result.complete:
+            break
+    return results
 
 
 def parse_stage_list(text: str | None) -> list[str] | None:

@@ -6,7 +6,8 @@ printed by ``--json``), by the engine's stage store (reuse a finished stage) and
 What goes in (as recipe path → value, dict leaves flattened to dotted paths):
 
 * ``data.*`` — the whole data section (``num_workers`` included: worker seeding changes the
-  augmentations' random draws);
+  augmentations' random draws), and ``data.digest``, the data set's content
+  (:func:`~pyfu_registry.data.digest.data_digest`: ``stats.json`` and the files' sizes and times);
 * the model parts the stage trains and those built before them (construction order decides
   their random initialisation) or handed over to it: ``lidar`` → ``model.num_classes``,
   ``model.checkpoint``, ``model.lidar_backbone``; ``camera`` → also ``model.camera_backbone``;
@@ -32,11 +33,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..data.digest import data_digest
 from ..errors import PyfuError
 from ..recipe.schema import Recipe
 
 #: Bump when the rule of what goes in changes (old fingerprints then never match new ones).
-VERSION = 1
+VERSION = 2
 
 #: Stage keys that may change between runs without changing the stage's result.
 FREE_STAGE_KEYS = frozenset({"checkpoint_every", "val_every", "val_batches", "init_from"})
@@ -103,6 +105,7 @@ def stage_fingerprint(recipe: Recipe, stage: int | str, upstream: Mapping[str, s
     config = recipe.train.stages[index]
     parts: dict[str, Any] = {"fingerprint.version": VERSION}
     parts.update(_flatten("data", recipe.data.model_dump(mode="json")))
+    parts["data.digest"] = data_digest(recipe.data.root)
     model = recipe.model.model_dump(mode="json")
     keys = MODEL_KEYS[config.name]
     for key in (sorted(set(model) - FREE_MODEL_KEYS) if keys is None else keys):
@@ -182,3 +185,33 @@ def _plugin_versions(model: Mapping[str, Any]) -> dict[str, str]:
         for info in registry.find(name):
             versions[info.qualified_name] = info.version
     return versions
+
+
+#: Data paths that fix the geometry a model was trained for (the input sizes, the camera crop).
+GEOMETRY_KEYS = ("range_image", "camera_image", "overlap")
+
+
+def model_geometry(recipe_data: Mapping[str, Any], stage: str) -> dict[str, Any]:
+    """What of a recipe (its JSON dump) fixes a ``stage`` checkpoint's model and data geometry, as
+    path → value: the model parts the stage's fingerprint covers (start-weight paths left out: the
+    checkpoint replaces them) and ``data.range_image`` / ``camera_image`` / ``overlap``."""
+    model = dict(recipe_data.get("model") or {})
+    keys = MODEL_KEYS.get(stage)
+    chosen = sorted(set(model) - FREE_MODEL_KEYS) if keys is None else list(keys)
+    parts: dict[str, Any] = {}
+    for key in chosen:
+        parts.update(_flatten(f"model.{key}", model.get(key)))
+    data = dict(recipe_data.get("data") or {})
+    for key in GEOMETRY_KEYS:
+        parts.update(_flatten(f"data.{key}", data.get(key)))
+    parts = {p: v for p, v in parts.items() if p != "model.checkpoint" and not p.endswith(".checkpoint")}
+    return json.loads(json.dumps(parts))
+
+
+def geometry_changes(recorded: Mapping[str, Any], recipe: Recipe, stage: str) -> list[tuple[str, Any, Any]]:
+    """``(path, checkpoint's value, recipe's value)`` where ``recipe`` differs from the ``recorded``
+    recipe of a ``stage`` checkpoint on what fixes the model and the data geometry."""
+    old = model_geometry(recorded, stage)
+    new = model_geometry(recipe.model_dump(mode="json"), stage)
+    return [(p, old.get(p, ABSENT), new.get(p, ABSENT)) for p in sorted(set(old) | set(new))
+            if old.get(p, ABSENT) != new.get(p, ABSENT)]
