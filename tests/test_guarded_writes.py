@@ -119,6 +119,7 @@ def test_sigterm_during_pyfu_export_leaves_no_hidden_file(trained_run, tmp_path)
         time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
-    assert list(target.parent.iterdir()) in ([], [target]), err  # nothing hidden left, whatever the moment
+    # nothing hidden left, whatever the moment; the exporter's log (FILE.onnx.log) is an output of its own
+    assert set(target.parent.iterdir()) <= {target, target.with_name("m.onnx.log")}, err
     if proc.returncode != 0:
         assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err, err
