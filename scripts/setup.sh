@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Make or reuse the virtual environment at .venv and install the project (editable, with the test and export extras).
-# Re-running is cheap: the install is skipped while pyproject.toml is unchanged.
+# Make or reuse the virtual environment at .venv and install the project into it (editable) with
+# what the demo needs; name extras to add them: `bash scripts/setup.sh test export`.
+# Re-running is cheap: nothing is installed while pyproject.toml is unchanged and the extras asked
+# for are already in (the stamp .venv/.pyfu-installed holds the pyproject.toml digest and the extras).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON="${PYTHON:-$(command -v python3.11 || command -v python3)}"
@@ -9,11 +11,22 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 stamp=.venv/.pyfu-installed
-want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! .venv/bin/python -c "import pyfu_registry, torch, torchvision" 2>/dev/null; then
-  echo "setup: installing pyfu-registry and its dependencies into .venv (first time: a few minutes)"
-  .venv/bin/python -m pip install --quiet --upgrade pip setuptools wheel 2>&1 | grep -v "is ignored" || true
-  .venv/bin/python -m pip install --quiet -e ".[test,export]" 2>&1 | grep -v "is ignored" || true
+digest="$(sha256sum pyproject.toml | cut -d' ' -f1)"
+have=()
+if [ -f "$stamp" ] && [ "$(head -n1 "$stamp")" = "$digest" ]; then
+  read -r -a have <<<"$(sed -n 2p "$stamp")"
+fi
+missing=()
+for extra in "$@"; do
+  case " ${have[*]} " in *" $extra "*) ;; *) missing+=("$extra") ;; esac
+done
+if [ ! -f "$stamp" ] || [ "$(head -n1 "$stamp")" != "$digest" ] || [ ${#missing[@]} -gt 0 ] \
+   || ! .venv/bin/python -c "import pyfu_registry, torch, torchvision" 2>/dev/null; then
+  want=($(printf '%s\n' "${have[@]}" "$@" | sort -u))
+  spec="."
+  [ ${#want[@]} -eq 0 ] || spec=".[$(IFS=,; echo "${want[*]}")]"
+  echo "setup: installing pyfu-registry${want:+ with ${want[*]}} and its dependencies into .venv (first time: about a minute)"
+  .venv/bin/python -m pip install --quiet -e "$spec"
   .venv/bin/python -c "import pyfu_registry, torch, torchvision" || { echo "setup: installation failed" >&2; exit 1; }
-  echo "$want" > "$stamp"
+  printf '%s\n%s\n' "$digest" "${want[*]}" > "$stamp"
 fi
