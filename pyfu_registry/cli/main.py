@@ -13,6 +13,7 @@ import sys
 from collections.abc import Sequence
 
 from ..errors import PyfuError
+from ..threads import prefer_passive_openmp
 
 #: Command-group modules under ``pyfu_registry.cli``; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -52,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    prefer_passive_openmp()  # before anything imports torch: OpenMP reads it once, when it loads
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

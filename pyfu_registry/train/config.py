@@ -78,7 +78,8 @@ class TrainConfig(Section):
     ``precision``: ``fp32``; ``bf16`` (autocast on CPU or CUDA); ``fp16`` (CUDA autocast with a
     gradient scaler; refused on CPU). ``device``: ``auto`` (CUDA when present), ``cpu``, ``cuda``
     or ``cuda:N``; under ``torchrun`` each rank takes ``cuda:LOCAL_RANK``. ``progress`` shows a
-    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads`` when given.
+    tqdm bar on rank 0. ``threads`` sets ``torch.set_num_threads``; by default
+    ``OMP_NUM_THREADS`` when set, else the CPUs this process may use (:mod:`pyfu_registry.threads`).
     """
 
     out_dir: str = "runs/default"

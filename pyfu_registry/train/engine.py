@@ -26,6 +26,7 @@ from torch.utils.data import DataLoader, Dataset
 from ..errors import PyfuError
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
+from ..threads import apply_thread_default
 from . import callbacks as cb
 from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
@@ -508,8 +509,7 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
     ctx = init_distributed(recipe.train.device)
     try:
         precision = parse_precision(recipe.train.precision, ctx.device)
-        if recipe.train.threads:
-            torch.set_num_threads(recipe.train.threads)
+        apply_thread_default(recipe.train.threads, log=ctx.is_main)
         if ctx.is_main:
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
         model_factory = model_factory or default_model_factory
