@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import re
+import sys
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -181,8 +182,9 @@ def _import_onnxruntime() -> Any:
         import onnxruntime
         import onnxscript  # noqa: F401
     except ImportError as error:
-        raise ExportError(f"pyfu export needs onnx, onnxscript and onnxruntime ({error.name} is missing): "
-                          f"pip install -e '.[export]'") from None
+        raise ExportError(f"pyfu export needs the 'export' extra (onnx, onnxscript, onnxruntime; {error.name} is "
+                          f"missing): install it with `bash scripts/setup.sh export` in the repository, or "
+                          f"`{sys.executable} -m pip install -e '.[export]'`") from None
     return onnxruntime
 
 

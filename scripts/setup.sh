@@ -12,8 +12,8 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.pyfu-installed
 digest="$(sha256sum pyproject.toml | cut -d' ' -f1)"
-have=()
-if [ -f "$stamp" ] && [ "$(head -n1 "$stamp")" = "$digest" ]; then
+have=()  # the extras installed before (kept when pyproject.toml changed)
+if [ -f "$stamp" ]; then
   read -r -a have <<<"$(sed -n 2p "$stamp")"
 fi
 missing=()

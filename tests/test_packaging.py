@@ -17,8 +17,15 @@ def _packages_on_disk() -> set[str]:
 
 
 def test_every_package_is_listed_for_the_wheel():
+    """Import packages, plus the data-only ones whose files ``package-data`` ships (setuptools
+    treats every folder it ships as a package and warns when one is not listed)."""
     listed = set(PYPROJECT["tool"]["setuptools"]["packages"])
-    assert _packages_on_disk() == listed
+    data_only = set(PYPROJECT["tool"]["setuptools"]["package-data"])
+    assert _packages_on_disk() | data_only == listed
+    for package, patterns in PYPROJECT["tool"]["setuptools"]["package-data"].items():
+        top, *inner = package.split(".")
+        folder = REPO.joinpath(PYPROJECT["tool"]["setuptools"]["package-dir"][top], *inner)
+        assert all(list(folder.glob(pattern)) for pattern in patterns), (package, patterns)
 
 
 def test_every_builtin_plugin_module_has_an_entry_point():
