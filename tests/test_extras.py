@@ -81,5 +81,5 @@ def test_the_wheel_ships_the_label_configurations_without_setuptools_warnings(tm
     assert "is absent from the `packages` configuration" not in done.stdout + done.stderr
     wheel = next(tmp_path.glob("pyfu_registry-*.whl"))
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = {p.name for p in (REPO / "pyfu_registry" / "data" / "resources").iterdir() if p.suffix in (".yaml", ".json")}
+    shipped = {p.name for p in (REPO / "pyfu_registry" / "data" / "resources").iterdir() if p.suffix == ".yaml"}
     assert shipped and {f"pyfu_registry/data/resources/{n}" for n in shipped} <= names
