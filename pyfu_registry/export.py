@@ -18,7 +18,7 @@ import os
 import re
 import sys
 import warnings
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,6 +38,10 @@ FULL_INPUTS = ("range_image", "camera_image", "mapping")
 FULL_OUTPUTS = ("logits", "lidar_logits", "camera_logits")
 LIDAR_INPUTS = ("range_image",)
 LIDAR_OUTPUTS = ("lidar_logits",)
+
+#: What :func:`export_onnx` reports as each phase starts (the second only with a checkpoint).
+EXPORT_PHASES = ("build the model", "load the checkpoint", "torch.export and translation to ONNX",
+                 "write the ONNX file", "onnxruntime check against torch")
 
 #: Largest absolute difference between onnxruntime and torch eager the check accepts by default.
 DEFAULT_TOLERANCE = 1e-4
@@ -111,12 +115,15 @@ def example_inputs(plan: GraphPlan, names: Sequence[str], batch: int, seed: int 
 
 
 def load_model(recipe: Recipe, checkpoint: str | None, registry: Registry | None = None,
-               need_fusion: bool = True) -> tuple[GraphPlan, PyFuModel, str]:
+               need_fusion: bool = True, on_load: Callable[[], None] | None = None) -> tuple[GraphPlan, PyFuModel, str]:
     """The recipe's model in eval mode with ``checkpoint`` loaded as ``pyfu eval`` loads it, or
-    random weights without one; the plan names the plugins, the label names the weights."""
+    random weights without one; the plan names the plugins, the label names the weights.
+    ``on_load`` is called before the checkpoint is read (for progress lines)."""
     plan = validate_recipe(recipe, registry)
     if checkpoint is None:
         return plan, assemble(plan).eval(), "random"
+    if on_load is not None:
+        on_load()
     from .inference import load_trained_model  # the one loading path shared with eval and predict
 
     loaded = load_trained_model(recipe, checkpoint, torch.device("cpu"), model_factory=lambda _recipe: assemble(plan))
@@ -137,11 +144,13 @@ def graph_names(model: PyFuModel, use_camera: bool) -> tuple[tuple[str, ...], tu
 def export_onnx(
     recipe: Recipe, out: str | Path, *, checkpoint: str | None = None, use_camera: bool = True, batch: int = 1,
     opset: int | None = None, optimize: bool = True, tolerance: float = DEFAULT_TOLERANCE,
-    check_batch: int | None = None, registry: Registry | None = None,
+    check_batch: int | None = None, registry: Registry | None = None, progress: Callable[[str], None] | None = None,
 ) -> ExportReport:
     """Export ``recipe``'s model to ``out`` (ONNX, dynamic batch), traced at ``batch``, and check
     it with onnxruntime at ``check_batch`` (default ``batch + 1``, so the dynamic batch is
-    exercised); raises :class:`ExportError` when the largest difference exceeds ``tolerance``."""
+    exercised); raises :class:`ExportError` when the largest difference exceeds ``tolerance``.
+    ``progress`` is called with the name of each phase as it starts (:data:`EXPORT_PHASES`)."""
+    say = progress or (lambda _name: None)
     if batch < 1:
         raise ExportError(f"batch must be positive, got {batch}")
     target = Path(out)
@@ -150,15 +159,20 @@ def export_onnx(
     if not target.parent.is_dir():
         raise ExportError(f"output folder {target.parent} does not exist")
     onnxruntime = _import_onnxruntime()
-    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera)
+    say(EXPORT_PHASES[0])
+    plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera,
+                                      on_load=lambda: say(EXPORT_PHASES[1]))
     input_names, output_names = graph_names(model, use_camera)
     graph = ExportGraph(model, use_camera=len(input_names) > 1).eval()
     inputs = example_inputs(plan, input_names, batch)
+    say(EXPORT_PHASES[2])
     program = _export_program(graph, plan, inputs, output_names, opset, optimize)
     tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
     try:
+        say(EXPORT_PHASES[3])
         program.save(str(tmp), external_data=False)
         check_at = check_batch or batch + 1
+        say(EXPORT_PHASES[4])
         diff = max_abs_difference(onnxruntime, tmp, graph, example_inputs(plan, input_names, check_at, seed=1))
         if not diff <= tolerance:  # also refuses NaN
             raise ExportError(f"onnxruntime and torch differ by up to {diff:.3g} on {target.name} (tolerance "

@@ -18,7 +18,8 @@ from torch import nn
 
 from pyfu_registry.cli.main import main
 from pyfu_registry.errors import PluginError
-from pyfu_registry.export import FULL_INPUTS, FULL_OUTPUTS, ExportError, example_inputs, export_onnx, load_model
+from pyfu_registry.export import (EXPORT_PHASES, FULL_INPUTS, FULL_OUTPUTS, ExportError, example_inputs, export_onnx,
+                                  load_model)
 from pyfu_registry.hookspecs import hookimpl
 from pyfu_registry.interfaces import BackboneFeatures
 from pyfu_registry.recipe import load_recipe
@@ -104,13 +105,17 @@ def test_cli_no_camera_json(tmp_path, capsys) -> None:
     assert [t["name"] for t in payload["outputs"]] == ["lidar_logits"]
     assert payload["inputs"][0]["shape"] == ["batch", 5, 16, 128] and payload["max_abs_diff"] <= 1e-4
     assert "RANDOM weights" in captured.err and out.is_file()
+    assert "pyfu export: [" not in captured.err  # progress lines only when stderr is a terminal
 
 
 def test_checkpoints_load_as_eval_loads_them(trained_run, tmp_path, capsys) -> None:  # noqa: F811
     recipe, _, results = trained_run
     lidar_ckpt = str(results[0].checkpoint)
-    report = export_onnx(recipe, tmp_path / "lidar.onnx", checkpoint=lidar_ckpt, use_camera=False, optimize=False)
+    phases = []
+    report = export_onnx(recipe, tmp_path / "lidar.onnx", checkpoint=lidar_ckpt, use_camera=False, optimize=False,
+                         progress=phases.append)
     assert report.weights == lidar_ckpt and report.max_abs_diff <= 1e-4
+    assert phases == list(EXPORT_PHASES)  # build, load, torch.export, write, onnxruntime check: in order
     with pytest.raises(ExportError, match="no trained fusion network"):
         export_onnx(recipe, tmp_path / "full.onnx", checkpoint=lidar_ckpt)
     out = tmp_path / "kept.onnx"

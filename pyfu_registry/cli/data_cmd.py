@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -202,13 +203,34 @@ def _scan_projections(root: Path, sequences: list[str], view: dict, max_scans: i
             yield proj, in_view
 
 
+def _overlap_scan_count(root: Path, sequences: list[str], max_scans: int) -> int:
+    """How many scans :func:`_scan_projections` will read (for the progress bar's total)."""
+    if _is_pandaset(root, sequences):
+        from ..data import pandaset
+
+        counts = [len(pandaset.list_frames(root / seq)) for seq in sequences]
+    else:
+        from ..data.semantic_kitti import list_frames
+
+        counts = [len(list_frames(root, seq)) for seq in sequences]
+    return sum(min(max_scans, n) for n in counts)
+
+
 def run_overlap(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from ..geometry.camera import overlap_crop_from_scans
     from ..specs import Crop
+    from .phases import interactive
 
     sequences = [s for item in args.sequences for s in item.split(",") if s]
     view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
-    crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans), args.margin)
+    scans = _scan_projections(args.dataset, sequences, view, args.max_scans)
+    show = interactive()  # a bar on a terminal only: logs and the error message's first line stay clean
+    total = _overlap_scan_count(args.dataset, sequences, args.max_scans) if show else None
+    with tqdm(scans, total=total, unit="scan", desc="pyfu data overlap", disable=not show, leave=False,
+              file=sys.stderr) as bar:
+        crop = overlap_crop_from_scans(bar, args.margin)
     if args.centred:
         half = max(view["width"] / 2 - crop.left, crop.left + crop.width - view["width"] / 2)
         left = max(int(np.floor(view["width"] / 2 - half)), 0)

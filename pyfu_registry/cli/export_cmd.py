@@ -7,6 +7,7 @@ import sys
 
 from ..errors import PyfuError
 from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+from .phases import Phases
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,11 +32,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-optimize", action="store_true", help="skip the exporter's graph optimisation (faster)")
     parser.add_argument("--json", action="store_true",
                         help='print {"file", "inputs", "outputs", "max_abs_diff", "opset"} as JSON')
+    parser.add_argument("--quiet", action="store_true", help="no progress lines (shown when stderr is a terminal)")
     parser.set_defaults(func=_export)
 
 
 def _export(args: argparse.Namespace) -> int:
-    from ..export import export_onnx
+    from ..export import EXPORT_PHASES, export_onnx
 
     if args.batch < 1 or args.tolerance < 0:
         raise PyfuError("--batch must be positive and --tolerance not negative")
@@ -43,8 +45,11 @@ def _export(args: argparse.Namespace) -> int:
     if args.checkpoint is None:
         print("pyfu export: no --checkpoint: exporting RANDOM weights (for shape and deployment checks only)",
               file=sys.stderr)
+    phases = Phases("pyfu export", len(EXPORT_PHASES) - (args.checkpoint is None), enabled=False if args.quiet else None)
     report = export_onnx(recipe, args.out, checkpoint=args.checkpoint, use_camera=not args.no_camera,
-                         batch=args.batch, opset=args.opset, optimize=not args.no_optimize, tolerance=args.tolerance)
+                         batch=args.batch, opset=args.opset, optimize=not args.no_optimize, tolerance=args.tolerance,
+                         progress=phases.start)
+    phases.done()
     if args.json:
         print_json(report.to_payload())
         return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ._common import add_recipe_arguments, format_table, print_json, recipe_from_args
+from .phases import Phases
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -13,6 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                "input size, and parameter counts (meta device: no weights).")
     add_recipe_arguments(parser)
     parser.add_argument("--json", action="store_true", help="machine-readable output")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines (shown when stderr is a terminal)")
     parser.set_defaults(func=_graph)
 
 
@@ -20,7 +22,13 @@ def _graph(args: argparse.Namespace) -> int:
     from ..graph import validate_recipe  # here, not at start-up of every command
     from ..graph.summary import graph_summary
 
-    summary = graph_summary(validate_recipe(recipe_from_args(args)))
+    recipe = recipe_from_args(args)
+    phases = Phases("pyfu graph", 2, enabled=False if args.quiet else None)
+    phases.start("validate the graph (every plugin's specs, no weights)")
+    plan = validate_recipe(recipe)
+    phases.start("build it on the meta device (sizes, parameter counts)")
+    summary = graph_summary(plan)
+    phases.done()
     if args.json:
         print_json(summary)
         return 0
