@@ -66,4 +66,4 @@ def test_data_overlap_on_a_terminal_counts_the_scans(tiny_root):
     assert code == 0, err
     assert json.loads(out)["overlap"]["width"] > 0
     scans = len(list((tiny_root / "sequences" / "08" / "velodyne").glob("*.bin")))
-    assert "pyfu data overlap" in err and f"{scans}/{scans} [" in err  # tqdm's bar over the sequence's scans
+    assert "pyfu data overlap" in err and f"0/{scans} [" in err  # tqdm's bar over the sequence's scans

@@ -509,7 +509,7 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
     ctx = init_distributed(recipe.train.device)
     try:
         precision = parse_precision(recipe.train.precision, ctx.device)
-        apply_thread_default(recipe.train.threads, log=ctx.is_main)
+        apply_thread_default(recipe.train.threads, log=False)
         if ctx.is_main:
             prepare_output_dir(work_dir, "stage store" if store is not None else "--out (train.out_dir)")
         model_factory = model_factory or default_model_factory
@@ -518,6 +518,7 @@ def train(recipe: Recipe, *, stages: Sequence[str] | None = None, resume: bool =
 
         preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
                          ctx.device)
+        apply_thread_default(recipe.train.threads, log=ctx.is_main)  # said once the inputs were found good
         results = []
         for index in indices:
             place = stage_place(recipe, index, work_dir, store, ctx.device.type)
