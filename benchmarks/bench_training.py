@@ -97,10 +97,6 @@ BUSY_LOOP = "while True:\n    pass\n"
 def busy_child(policy: str, root: Path, out: Path, iterations: int, precision: str, batch: int) -> None:
     """One lidar stage in this (fresh) process under the ``before`` or ``after`` thread defaults;
     prints ``{"s_per_step", "threads", "wait_policy"}`` as JSON."""
-    if policy == "after":
-        from pyfu_registry.threads import prefer_passive_openmp
-
-        prefer_passive_openmp()  # what the pyfu command does first
     import torch
 
     from pyfu_registry.recipe import load_recipe
@@ -166,6 +162,10 @@ def main() -> None:
     parser.add_argument("--busy-child", choices=["before", "after"], help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.busy_child == "after":  # what the pyfu command does first, before anything imports torch
+        from pyfu_registry.threads import prefer_passive_openmp
+
+        prefer_passive_openmp()
     work = args.work or Path(tempfile.mkdtemp(prefix="pyfu_bench_train_"))
     root = make_data(work / "data", args.scans)
     if args.busy_child:
