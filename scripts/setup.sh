@@ -26,7 +26,10 @@ if [ ! -f "$stamp" ] || [ "$(head -n1 "$stamp")" != "$digest" ] || [ ${#missing[
   spec="."
   [ ${#want[@]} -eq 0 ] || spec=".[$(IFS=,; echo "${want[*]}")]"
   echo "setup: installing pyfu-registry${want:+ with ${want[*]}} and its dependencies into .venv (first time: about a minute)"
-  .venv/bin/python -m pip install --quiet --no-compile -e "$spec"  # byte-code is compiled on first import, for the modules used
+  # --no-compile: byte-code is compiled on first import, for the modules used only. The filter drops
+  # pip's notes about configured local indexes that lack a project (pip's own status is kept).
+  .venv/bin/python -m pip install --quiet --no-compile -e "$spec" 2>&1 \
+    | { grep -v "is ignored: it is neither a file nor a directory" || true; }
   .venv/bin/python -c "import pyfu_registry, torch, torchvision" || { echo "setup: installation failed" >&2; exit 1; }
   printf '%s\n%s\n' "$digest" "${want[*]}" > "$stamp"
 fi
