@@ -116,6 +116,7 @@ def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: i
     """Seconds per lidar step, idle and beside ``neighbours`` CPU-bound processes, old vs new
     defaults; the four cases alternate ``repeats`` times and each keeps its fastest run."""
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
+    load_before = os.getloadavg()[0]  # what else runs here: "idle" means no neighbour of ours
     best: dict[str, float] = {}
     threads: dict[str, int] = {}
     for repeat in range(repeats):
@@ -138,7 +139,7 @@ def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: i
                     spinner.kill()
                     spinner.wait()
     report = {key: round(value, 3) for key, value in best.items()}
-    report.update(neighbours=neighbours, repeats=repeats, threads_before=threads["before"], threads_after=threads["after"],
+    report.update(neighbours=neighbours, repeats=repeats, load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], threads_before=threads["before"], threads_after=threads["after"],
                   busy_over_idle_before=round(best["before_busy"] / best["before_idle"], 2),
                   busy_over_idle_after=round(best["after_busy"] / best["after_idle"], 2),
                   idle_after_over_before=round(best["after_idle"] / best["before_idle"], 3))
@@ -183,7 +184,8 @@ def main() -> None:
     if args.json:
         print(json.dumps(report, indent=2))
         return
-    print(f"demo recipe, batch {args.batch_size}, {args.precision}, {args.iterations} iterations per stage, "
+    iterations = f"{args.busy_iterations} lidar" if args.busy_only else f"{args.iterations}"
+    print(f"demo recipe, batch {args.batch_size}, {args.precision}, {iterations} iterations per stage, "
           f"{os.cpu_count()} CPUs")
     for name, row in report.get("stages", {}).items():
         print(f"  {name:7} {row['samples_per_s']:7.2f} samples/s   frozen {1000 * row['frozen_s_per_step']:7.1f} ms/step"
@@ -195,7 +197,8 @@ def main() -> None:
     if "busy_machine" in report:
         busy = report["busy_machine"]
         print(f"busy machine: lidar step (s), idle vs beside {busy['neighbours']} CPU-bound process(es), "
-              f"best of {busy['repeats']}, each case a fresh process:")
+              f"best of {busy['repeats']}, each case a fresh process; 1-min load average "
+              f"{busy['load_average_1min'][0]:.1f} at the start, {busy['load_average_1min'][1]:.1f} at the end:")
         print(f"  {'defaults':30} {'idle':>7} {'busy':>7} {'busy/idle':>9}")
         for policy, label in (("before", f"before: {busy['threads_before']} threads, OpenMP spins"),
                               ("after", f"after: {busy['threads_after']} threads, PASSIVE")):
