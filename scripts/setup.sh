@@ -25,7 +25,7 @@ if [ ! -f "$stamp" ] || [ "$(head -n1 "$stamp")" != "$digest" ] || [ ${#missing[
   want=($(printf '%s\n' "${have[@]}" "$@" | sort -u))
   spec="."
   [ ${#want[@]} -eq 0 ] || spec=".[$(IFS=,; echo "${want[*]}")]"
-  echo "setup: installing pyfu-registry${want:+ with ${want[*]}} and its dependencies into .venv (first time: minutes; torch with its CUDA libraries is most of it)"
+  echo "setup: installing pyfu-registry${want:+ with ${want[*]}} and its dependencies into .venv (first time: minutes, most of it torch)"
   # --no-compile: byte-code is compiled on first import, for the modules used only. The filter drops
   # pip's notes about configured local indexes that lack a project (pip's own status is kept).
   .venv/bin/python -m pip install --quiet --no-compile -e "$spec" 2>&1 \
