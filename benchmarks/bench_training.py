@@ -107,8 +107,11 @@ def busy_child(policy: str, root: Path, out: Path, iterations: int, precision: s
         values.append(f"train.threads={torch.get_num_threads()}")
     recipe = load_recipe(REPO / "recipes" / "demo_cpu.yaml", values)
     result = train(recipe, stages=["lidar"])[0]
+    from pyfu_registry.train.metrics_log import read_metrics
+
+    losses = [record["loss"] for record in read_metrics(out / "lidar" / "metrics.jsonl", "train")]
     print(json.dumps({"s_per_step": batch / result.samples_per_s, "threads": torch.get_num_threads(),
-                      "wait_policy": os.environ.get("OMP_WAIT_POLICY", "default")}))
+                      "wait_policy": os.environ.get("OMP_WAIT_POLICY", "default"), "losses": losses}))
 
 
 def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: int, neighbours: int,
@@ -119,6 +122,7 @@ def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: i
     load_before = os.getloadavg()[0]  # what else runs here: "idle" means no neighbour of ours
     best: dict[str, float] = {}
     threads: dict[str, int] = {}
+    losses: set[tuple[float, ...]] = set()
     for repeat in range(repeats):
         for load in ("idle", "busy"):
             spinners = [subprocess.Popen([sys.executable, "-c", BUSY_LOOP]) for _ in range(neighbours if load == "busy" else 0)]
@@ -134,6 +138,7 @@ def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: i
                     key = f"{policy}_{load}"
                     best[key] = min(best.get(key, float("inf")), record["s_per_step"])
                     threads[policy] = record["threads"]
+                    losses.add(tuple(record["losses"]))
             finally:
                 for spinner in spinners:
                     spinner.kill()
@@ -142,7 +147,8 @@ def bench_busy(root: Path, work: Path, iterations: int, precision: str, batch: i
     report.update(neighbours=neighbours, repeats=repeats, load_average_1min=[round(load_before, 2), round(os.getloadavg()[0], 2)], threads_before=threads["before"], threads_after=threads["after"],
                   busy_over_idle_before=round(best["before_busy"] / best["before_idle"], 2),
                   busy_over_idle_after=round(best["after_busy"] / best["after_idle"], 2),
-                  idle_after_over_before=round(best["after_idle"] / best["before_idle"], 3))
+                  idle_after_over_before=round(best["after_idle"] / best["before_idle"], 3),
+                  identical_losses=len(losses) == 1)
     return report
 
 
@@ -204,7 +210,8 @@ def main() -> None:
                               ("after", f"after: {busy['threads_after']} threads, PASSIVE")):
             print(f"  {label:30} {busy[policy + '_idle']:7.3f} {busy[policy + '_busy']:7.3f} "
                   f"{busy['busy_over_idle_' + policy]:8.2f}x")
-        print(f"  idle, after / before: {busy['idle_after_over_before']:.3f}")
+        print(f"  idle, after / before: {busy['idle_after_over_before']:.3f}; the four cases' losses "
+              f"{'are bit-identical' if busy['identical_losses'] else 'DIFFER'}")
 
 
 if __name__ == "__main__":
