@@ -69,6 +69,9 @@ def test_setup_installs_the_demos_needs_adds_extras_asked_for_and_reuses_the_sta
 
 
 def test_the_wheel_ships_the_label_configurations_without_setuptools_warnings(tmp_path):
+    setuptools = pytest.importorskip("setuptools")  # built without isolation: this environment's setuptools
+    if int(setuptools.__version__.split(".")[0]) < 77:
+        pytest.skip(f"setuptools {setuptools.__version__} is older than pyproject.toml's build requirement (>=77)")
     source = tmp_path / "source"  # a copy: building in the work tree would leave build/ and *.egg-info there
     for name in ("pyfu_registry", "plugins"):
         shutil.copytree(REPO / name, source / name, ignore=shutil.ignore_patterns("__pycache__"))
