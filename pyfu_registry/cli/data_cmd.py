@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -254,9 +255,25 @@ def _camera_yaw(axes: list, forward: str) -> dict | None:
             "nearest_axis": max(nearest, key=nearest.get)}
 
 
+def _overlap_scan_count(root: Path, sequences: list[str], max_scans: int) -> int:
+    """How many scans :func:`_scan_projections` will read (for the progress bar's total)."""
+    if _is_pandaset(root, sequences):
+        from ..data import pandaset
+
+        counts = [len(pandaset.list_frames(root / seq)) for seq in sequences]
+    else:
+        from ..data.semantic_kitti import list_frames
+
+        counts = [len(list_frames(root, seq)) for seq in sequences]
+    return sum(min(max_scans, n) for n in counts)
+
+
 def run_overlap(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
     from ..geometry.camera import overlap_crop_from_scans
     from ..specs import Crop
+    from .phases import interactive
 
     if args.max_scans < 1:
         raise PyfuError(f"--max-scans must be at least 1, got {args.max_scans}")
@@ -265,7 +282,12 @@ def run_overlap(args: argparse.Namespace) -> int:
     sequences = [s for item in args.sequences for s in item.split(",") if s]
     view = _range_view(args, args.dataset, pandaset=_is_pandaset(args.dataset, sequences))
     axes: list = []
-    crop = overlap_crop_from_scans(_scan_projections(args.dataset, sequences, view, args.max_scans, axes), args.margin)
+    scans = _scan_projections(args.dataset, sequences, view, args.max_scans, axes)
+    show = interactive()  # a bar on a terminal only: logs and the error message's first line stay clean
+    total = _overlap_scan_count(args.dataset, sequences, args.max_scans) if show else None
+    with tqdm(scans, total=total, unit="scan", desc="pyfu data overlap", disable=not show, leave=False,
+              file=sys.stderr) as bar:
+        crop = overlap_crop_from_scans(bar, args.margin)
     camera = _camera_yaw(axes, view["forward"])
     if camera is not None and abs(camera["yaw_deg"]) > 45.0:
         raise DataError(f"{args.dataset}: the camera's optical axis in the lidar frame (from the poses) is "

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from ..errors import PyfuError
 from ..kinds import DISABLE_ENV
+from ..threads import prefer_passive_openmp
 
 #: Command-group modules under ``pyfu_registry.cli``; each defines ``register(subparsers)``.
 COMMAND_MODULES = (
@@ -66,6 +67,7 @@ def _commands(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    prefer_passive_openmp()  # before anything imports torch: OpenMP reads it once, when it loads
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -30,6 +30,7 @@ from ..locks import LockHeld, folder_lock
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
 from ..status_lines import say_progress
+from ..threads import apply_thread_default
 from . import callbacks as cb
 from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
                          model_state, restore_rng, save_checkpoint, stale_temporaries)
@@ -578,14 +579,14 @@ def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Pat
                   data: DataSource | None, where: dict[str, str], run_dir: Path) -> list[StageResult]:
     """The body of :func:`train`, with the output folder locked; ``run_dir`` is the run's own folder (loggers)."""
     precision = parse_precision(recipe.train.precision, ctx.device)
-    if recipe.train.threads:
-        torch.set_num_threads(recipe.train.threads)
+    apply_thread_default(recipe.train.threads, log=False)
     model_factory = model_factory or default_model_factory
     data = data or DataSource.default()
     from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
 
     preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
                      ctx.device)
+    apply_thread_default(recipe.train.threads, log=ctx.is_main)  # said once the inputs were found good
     results = []
     for index in indices:
         where["stage"] = recipe.train.stages[index].name
