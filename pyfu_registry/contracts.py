@@ -45,11 +45,12 @@ class Expect:
     def of(cls, inputs: Any, *, finite: bool = True) -> Expect:
         """What outputs computed from ``inputs`` (a tensor, or a list of them) promise here and
         now: the input's dtype, plus the autocast dtype and float32 inside an autocast region;
-        finiteness only when every input value is finite."""
+        finiteness only when every input value is finite (meta tensors have no values: no finiteness)."""
         tensors = [t for t in (inputs if isinstance(inputs, (list, tuple)) else [inputs])
                    if isinstance(t, torch.Tensor) and t.is_floating_point()]
         if not tensors:
             return cls()
+        finite = finite and not any(t.is_meta for t in tensors)
         return cls(allowed_dtypes(tensors[0]), finite and all(bool(t.isfinite().all()) for t in tensors))
 
     def describe(self) -> str:
@@ -69,10 +70,18 @@ def dtype_name(dtype: torch.dtype) -> str:
     return str(dtype).removeprefix("torch.")
 
 
+def autocast_on(device: str) -> bool:
+    """Whether autocast is on for ``device`` (a type autocast does not know, e.g. meta: off)."""
+    try:
+        return torch.is_autocast_enabled(device)
+    except RuntimeError:
+        return False
+
+
 def allowed_dtypes(tensor: torch.Tensor) -> tuple[torch.dtype, ...]:
     """The dtypes an output computed from ``tensor`` may have (autocast state of its device)."""
     device = tensor.device.type
-    if torch.is_autocast_enabled(device):
+    if autocast_on(device):
         return tuple(dict.fromkeys((torch.get_autocast_dtype(device), torch.float32, tensor.dtype)))
     return (tensor.dtype,)
 

@@ -36,11 +36,11 @@ LIES = {
                                                "got 32 channels 8×32"),
     "strided_tap_lidar": ("model.lidar_backbone", "pyramid[1]: declared 32ch@4x8 → 4×16 for range image 16×128, "
                                                   "got 32 channels 4×32 (stride 4x4 instead of 4x8)"),
-    "shrinking_block": ("model.fusion.levels[1].block", "output: declared 8ch@4x8 → 3×4 for crop 10×32 (input 3×4), "
-                                                        "got 8 channels 2×2 (stride 5x16 instead of 4x8)"),
+    "shrinking_block": ("model.fusion.levels[1].block", "output: declared 24ch@2x8 → 5×4 for crop 10×32 (input 5×4), "
+                                                        "got 24 channels 3×2 (stride 4x16 instead of 2x8)"),
     # beyond shapes (issue 20): dtype, finite values, inputs left alone, sizes, batch > 1
     "float64_lidar": ("model.lidar_backbone", "pyramid[0]: dtype float64, expected float32 (the input's dtype)"),
-    "nan_block": ("model.fusion.levels[1].block", "output: 16 of 192 values are not finite (NaN or inf) for a "
+    "nan_block": ("model.fusion.levels[1].block", "output: 48 of 960 values are not finite (NaN or inf) for a "
                                                   "finite input"),
     "inplace_block": ("model.fusion.levels[1].block", "modified its input in place:\n- input tensor 0 was written"),
     "fixed_pool_lidar": ("model.lidar_backbone", "pyramid[2]: declared 32ch@8x16 → 2×8 for range image 16×128, "

@@ -27,7 +27,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ..contracts import Expect, OutputSpec, output_breaches, tensors_in
+from ..contracts import Expect, OutputSpec, autocast_on, output_breaches, tensors_in
 from ..errors import PyfuError
 from ..specs import Size
 
@@ -94,7 +94,7 @@ class ContractGuard:
         if self.mode == "off" or tracing() or not args:
             return None
         first = _first_tensor(args)
-        key = (_shapes(args), first.dtype, torch.is_autocast_enabled(first.device.type))
+        key = (_shapes(args), first.dtype, autocast_on(first.device.type))
         return None if self.mode == "first" and key in self.checked else key
 
     def before(self, module: nn.Module, args: tuple[Any, ...]) -> None:
