@@ -180,7 +180,9 @@ def test_only_a_fusion_stage_that_lacks_the_camera_talks_about_it(recipe, tmp_pa
 
 
 def test_only_the_fusion_stage_starts_the_pyramid_head_from_the_lidar_head(tmp_path, capsys) -> None:
-    pfb = load_recipe(DEMO.parent / "demo_pfb.yaml", ["model.head.params.init_from_lidar_head=true"])
+    # the copy needs the lidar head's widths: the PFB's neck at the lidar FPN's 32 channels
+    pfb = load_recipe(DEMO.parent / "demo_pfb.yaml", ["model.head.params.init_from_lidar_head=true",
+                                                      "model.fusion.neck.channels=32"])
     source = build_model(pfb)
     path = _checkpoint(tmp_path / "camera.pt", source)
     model = build_model(pfb)

@@ -160,7 +160,7 @@ def test_dump_keeps_the_schema_order_and_plain_values() -> None:
     recipe = loader.load_recipe(DEMO)
     text = loader.dump_recipe(recipe)
     assert text.splitlines()[0] == "name: demo_cpu"  # the schema's order, not sorted
-    assert "!!python" not in text and "grid_stride:\n      - 2\n      - 4" in text  # tuples as plain lists
+    assert "!!python" not in text and "grid_stride:\n      - 2\n      - 8" in text  # tuples as plain lists
     assert Recipe.model_validate(yaml.safe_load(text)).model_dump() == recipe.model_dump()
 
 

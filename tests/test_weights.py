@@ -101,12 +101,14 @@ def test_torchvision_resnet_into_pspnet_and_group_norm(tmp_path: Path) -> None:
     tv = torchvision.models.resnet18(weights=None)
     torch.save(tv.state_dict(), tmp_path / "r18.pt")
     plugin = PSPNet()
-    module = plugin.build(plugin.parse_params({"depth": 18, "ppm_channels": 16}), CAMERA)
+    # a torchvision ResNet fits the 7x7 stem (the default deep-base stem fits PSPNet's own checkpoints)
+    module = plugin.build(plugin.parse_params({"depth": 18, "ppm_channels": 16, "deep_stem": False}), CAMERA)
     report = load_weights(module, tmp_path / "r18.pt")
     assert report.source == "torchvision" and report.complete
     assert sorted(report.dropped) == ["fc.bias", "fc.weight"]
     assert torch.equal(module.encoder.model.layer4[1].conv2.weight, tv.layer4[1].conv2.weight)
-    grouped = plugin.build(plugin.parse_params({"depth": 18, "ppm_channels": 16, "norm": "group"}), CAMERA)
+    grouped = plugin.build(plugin.parse_params({"depth": 18, "ppm_channels": 16, "norm": "group", "deep_stem": False}),
+                           CAMERA)
     report = load_weights(grouped, tmp_path / "r18.pt", source="torchvision")
     # GroupNorm takes BN's affine weights; BN running statistics have no place.
     assert report.missing == [] and report.mismatched == []

@@ -7,6 +7,8 @@ numbering of ``_torchvision_encoders``:
   convolutions, 3 -> 64 stride 2, 64 -> 64, 64 -> 128; ``deep_stem``) and the strides of layer3
   and layer4 replaced by dilation 2 and 4 in *every* block (``dilate_first_block``; torchvision's
   ``replace_stride_with_dilation`` leaves the first block of each at the previous dilation).
+  PSPNet's own (deep-base) checkpoints fit the default; a torchvision ResNet checkpoint fits
+  ``deep_stem: false`` (its 7x7 stem).
 * ``pyramid``: ends of layer2, layer3, layer4 (conv3_4, conv4_23, conv5_3 for ResNet-101), all
   at stride 8.
 * pyramid pooling module, bins 1, 2, 3, 6: adaptive average pool -> 1x1 conv (C -> C/4) -> BN
