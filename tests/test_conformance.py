@@ -39,7 +39,7 @@ def test_every_installed_plugin_conforms(info: PluginInfo) -> None:
     assert {r.name for r in report.results} == set(CHECKS) - {"backbone_features", "export"} - logger_checks | kind_checks
 
 
-@pytest.mark.slow
+@pytest.mark.exhaustive  # 26 min for the 11 built-ins on a loaded 2-core machine: run with -m exhaustive
 @pytest.mark.parametrize("info", [i for i in get_registry().all() if i.kind != "logger"], ids=lambda i: i.qualified_name)
 def test_every_installed_plugin_exports(info: PluginInfo) -> None:
     report = run_checks(info, checks=["export"])  # seconds to tens of seconds each: the ONNX conversion
