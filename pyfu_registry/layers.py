@@ -63,6 +63,11 @@ class SeparableConv(nn.Sequential):
         )
 
 
+def _shortcut(in_ch: int, out_ch: int, norm: NormName) -> nn.Module:
+    """Identity for equal widths, else a 1x1 convolution + normalisation (ResNet's projection)."""
+    return nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
+
+
 ExpandFrom = Literal["input", "output", "wider"]
 
 
@@ -86,18 +91,11 @@ class InvertedResidual(nn.Module):
             ConvNormAct(hidden, hidden, kernel, groups=hidden, norm=norm),
             ConvNormAct(hidden, out_ch, 1, norm=norm, act=False),
         )
-        self.shortcut: nn.Module | None = None
-        if shortcut:
-            self.shortcut = nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
+        self.shortcut = _shortcut(in_ch, out_ch, norm) if shortcut else None
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         out = self.body(x)
         return out if self.shortcut is None else self.shortcut(x) + out
-
-
-def _shortcut(in_ch: int, out_ch: int, norm: NormName) -> nn.Module:
-    """Identity for equal widths, else a 1x1 convolution + normalisation (ResNet's projection)."""
-    return nn.Identity() if in_ch == out_ch else ConvNormAct(in_ch, out_ch, 1, norm=norm, act=False)
 
 
 class BottleneckResidual(nn.Module):
