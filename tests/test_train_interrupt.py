@@ -30,13 +30,19 @@ MOMENTS = random.Random(os.environ.get("PYFU_TEST_SEED", str(time.time_ns()))).s
 @contextlib.contextmanager
 def one_torch_thread():
     """The interrupted run is a subprocess on one thread; the in-process runs it is compared with
-    use one thread too (float results depend on the thread count through reduction order)."""
-    before = torch.get_num_threads()
+    use one thread too (float results depend on the thread count through reduction order); the
+    engine's thread default reads OMP_NUM_THREADS, so it is set here as for the subprocess."""
+    before, env = torch.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
     torch.set_num_threads(1)
+    os.environ["OMP_NUM_THREADS"] = "1"
     try:
         yield
     finally:
         torch.set_num_threads(before)
+        if env is None:
+            os.environ.pop("OMP_NUM_THREADS", None)
+        else:
+            os.environ["OMP_NUM_THREADS"] = env
 
 
 @pytest.fixture(scope="module")
