@@ -81,12 +81,13 @@ TARGETS: dict[str, Target] = {
                           "tests/test_weak_spots_training.py::test_save_that_fails_halfway_keeps_the_old_checkpoint_and_no_temporary_file")),
     "freeze": Target("pyfu_registry/train/freeze.py",
                      (UNIT, "tests/test_train_stages.py::test_freeze_excludes_modules_from_grad_optimizer_and_train_mode")),
-    # The hand-over and resume logic moved out of engine.py with issue 9 (handover.py, resume.py,
-    # data_feed.py's ResumableSampler): hand-computed unit tests first, then one training test each.
+    # The hand-over and resume logic moved out of engine.py with issue 9 (handover.py, the stage's
+    # files in stage_files.py since issue 21, data_feed.py's ResumableSampler): hand-computed unit
+    # tests first, then one training test each.
     "handover": Target("pyfu_registry/train/handover.py",
                        ("tests/test_unit_handover.py",
                         "tests/test_weak_spots_training.py::test_unfinished_previous_stage_is_refused_as_hand_over")),
-    "resume": Target("pyfu_registry/train/resume.py",
+    "stage_files": Target("pyfu_registry/train/stage_files.py",
                      ("tests/test_unit_resume.py",
                       "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run")),
     "sampler": Target("pyfu_registry/train/data_feed.py",

@@ -13,7 +13,7 @@ from pyfu_registry.cli.main import main
 from pyfu_registry.errors import RecipeError
 from pyfu_registry.recipe import load_recipe
 from pyfu_registry.train.engine import train
-from pyfu_registry.train.resume import ResumeRefused
+from pyfu_registry.train.stage_files import ResumeRefused
 from train_fixtures import tiny_recipe, tiny_recipe_data, tiny_root, write_recipe  # noqa: F401  (fixture)
 
 BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
@@ -63,9 +63,9 @@ def test_a_store_checkpoint_in_another_entrys_folder_is_named_as_moved(tiny_root
     store = tmp_path / "store"
     first = train(tiny_recipe(tiny_root, tmp_path / "a", stages), stage_store=store)
     other = tiny_recipe(tiny_root, tmp_path / "b", stages, overrides=["train.seed=5"])
-    from pyfu_registry.train.layout import stage_place
+    from pyfu_registry.train.stage_files import stage_files
 
-    target = stage_place(other, 0, tmp_path / "b", store, "cpu").directory
+    target = stage_files(other, 0, tmp_path / "b", store, "cpu").directory
     target.mkdir(parents=True)
     shutil.copy(first[0].checkpoint, target / "checkpoint.pt")
     with pytest.raises(ResumeRefused, match=rf"records stage fingerprint {first[0].fingerprint.digest} but lies in"):

@@ -8,7 +8,7 @@ import torch
 
 from pyfu_registry.train.checkpoint import load_checkpoint
 from pyfu_registry.train.engine import train
-from pyfu_registry.train.resume import ResumeRefused
+from pyfu_registry.train.stage_files import ResumeRefused
 from train_fixtures import tiny_recipe, tiny_root  # noqa: F401  (fixture)
 
 STAGES = [{"name": "lidar", "iterations": 2, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}},

@@ -12,8 +12,7 @@ import torch
 from pyfu_registry import load_recipe
 from pyfu_registry.train.checkpoint import save_checkpoint
 from pyfu_registry.train.fingerprint import stage_fingerprint
-from pyfu_registry.train.layout import StagePlace
-from pyfu_registry.train.resume import OutputExists, ResumeRefused, check_fingerprint, own_checkpoint
+from pyfu_registry.train.stage_files import OutputExists, ResumeRefused, StageFiles
 from test_unit_freeze_checkpoint import _record
 
 DEMO = Path(__file__).resolve().parent.parent / "recipes" / "demo_cpu.yaml"
@@ -26,8 +25,8 @@ def fingerprints():
     return stage_fingerprint(recipe, 0, device_type="cpu"), stage_fingerprint(changed, 0, device_type="cpu")
 
 
-def _place(folder: Path, fingerprint) -> StagePlace:
-    return StagePlace(0, "lidar", folder, None, fingerprint)
+def _place(folder: Path, fingerprint, in_store: bool = False) -> StageFiles:
+    return StageFiles(0, "lidar", folder, None, fingerprint, in_store=in_store)
 
 
 def _write(folder: Path, fingerprint, **fields) -> None:
@@ -39,22 +38,22 @@ def _write(folder: Path, fingerprint, **fields) -> None:
 
 def test_no_checkpoint_starts_fresh(tmp_path, fingerprints) -> None:
     for resume, in_store in ((False, False), (True, False), (False, True)):
-        assert own_checkpoint(_place(tmp_path, fingerprints[0]), resume=resume, overwrite=False, in_store=in_store) is None
+        assert _place(tmp_path, fingerprints[0], in_store).own_checkpoint(resume=resume, overwrite=False) is None
 
 
 def test_a_fresh_run_over_a_checkpoint_needs_overwrite(tmp_path, fingerprints) -> None:
     _write(tmp_path, fingerprints[0])
     with pytest.raises(OutputExists) as error:
-        own_checkpoint(_place(tmp_path, fingerprints[0]), resume=False, overwrite=False, in_store=False)
+        _place(tmp_path, fingerprints[0], False).own_checkpoint(resume=False, overwrite=False)
     assert str(error.value) == (f"{tmp_path / 'checkpoint.pt'} exists (stage 'lidar'): continue it with --resume, "
                                 "replace it with --overwrite, or train into another --out folder")
-    assert own_checkpoint(_place(tmp_path, fingerprints[0]), resume=False, overwrite=True, in_store=False) is None
+    assert _place(tmp_path, fingerprints[0], False).own_checkpoint(resume=False, overwrite=True) is None
 
 
 def test_resume_and_the_store_continue_from_a_matching_checkpoint(tmp_path, fingerprints) -> None:
     _write(tmp_path, fingerprints[0], iteration=3, complete=False)
     for resume, in_store in ((True, False), (False, True), (True, True)):
-        record = own_checkpoint(_place(tmp_path, fingerprints[0]), resume=resume, overwrite=False, in_store=in_store)
+        record = _place(tmp_path, fingerprints[0], in_store).own_checkpoint(resume=resume, overwrite=False)
         assert record is not None and record.iteration == 3 and not record.complete
         assert torch.equal(record.model["w"], torch.zeros(1))
 
@@ -63,7 +62,7 @@ def test_a_changed_recipe_is_refused_naming_the_change(tmp_path, fingerprints) -
     old, new = fingerprints
     _write(tmp_path, old)
     with pytest.raises(ResumeRefused) as error:
-        own_checkpoint(_place(tmp_path, new), resume=True, overwrite=True, in_store=False)
+        _place(tmp_path, new, False).own_checkpoint(resume=True, overwrite=True)
     message = str(error.value)
     assert message.startswith(f"cannot resume stage 'lidar' from {tmp_path / 'checkpoint.pt'}: the recipe changed "
                               f"what determines the stage's result (fingerprint {old.digest} -> {new.digest}); "
@@ -76,15 +75,15 @@ def test_a_checkpoint_without_fingerprint_is_refused(tmp_path, fingerprints) -> 
     payload = _record().to_payload()
     del payload["fingerprint"]
     with pytest.raises(ResumeRefused) as error:
-        check_fingerprint(payload, _place(tmp_path, fingerprints[0]))
+        _place(tmp_path, fingerprints[0]).check_fingerprint(payload)
     assert str(error.value) == (f"cannot resume stage 'lidar' from {tmp_path / 'checkpoint.pt'}: it records no stage "
                                 "fingerprint (written by an older pyfu), so it cannot be checked against the "
                                 "recipe; train into a new --out folder")
-    check_fingerprint({"fingerprint": fingerprints[0].to_payload()}, _place(tmp_path, fingerprints[0]))  # passes
+    _place(tmp_path, fingerprints[0]).check_fingerprint({"fingerprint": fingerprints[0].to_payload()})  # passes
 
 
 def test_a_checkpoint_that_is_not_a_stage_checkpoint_is_named(tmp_path, fingerprints) -> None:
     save_checkpoint(tmp_path / "checkpoint.pt", {"model": {}, "fingerprint": fingerprints[0].to_payload()})
     with pytest.raises(Exception) as error:
-        own_checkpoint(_place(tmp_path, fingerprints[0]), resume=True, overwrite=False, in_store=False)
+        _place(tmp_path, fingerprints[0], False).own_checkpoint(resume=True, overwrite=False)
     assert str(error.value).startswith(f"checkpoint {tmp_path / 'checkpoint.pt'} is not a stage checkpoint: it lacks ")

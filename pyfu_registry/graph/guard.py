@@ -14,8 +14,9 @@ Under tracing (``torch.jit.trace``, ``torch.onnx.export``, ``torch.export``, ``t
 ``torch.fx``) the guard does nothing, so exported graphs carry no checks.
 
 :func:`preflight` runs one batch of two samples through the whole model without gradient
-before training, so that a fusion block that breaks its promise (also one that shows only at
-batch > 1) is found before the lidar stage has trained.
+before training (the engine's :mod:`pyfu_registry.train.preflight` builds the model and the
+batch), so that a fusion block that breaks its promise (also one that shows only at batch > 1)
+is found before the lidar stage has trained.
 """
 
 from __future__ import annotations
@@ -199,23 +200,3 @@ def preflight(model: nn.Module, batch: Mapping[str, Any]) -> None:
     finally:
         for module, training in modes.items():
             module.training = training
-
-
-def preflight_recipe(recipe: Any, stage_names: Sequence[str], build_dataset: Callable[..., Any],
-                     collate: Callable[[list], dict], device: torch.device) -> None:
-    """Before training: build the recipe's model (no checkpoints) and :func:`preflight` it on the
-    first :data:`PREFLIGHT_BATCH` training samples (fewer if the set is smaller); the whole
-    graph when a fusion stage runs, else the lidar backbone."""
-    from .assemble import assemble
-    from .validate import validate_recipe
-
-    model = assemble(validate_recipe(recipe), load_checkpoints=False).to(device)
-    purpose = "fusion" if "fusion" in stage_names and model.fusion_network is not None else "lidar"
-    dataset = build_dataset(recipe.data, "train", purpose, None)
-    if len(dataset) == 0:
-        return
-    samples = [dataset[i] for i in range(min(PREFLIGHT_BATCH, len(dataset)))]
-    batch = {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in collate(samples).items()}
-    if purpose == "lidar":
-        batch = {"range_image": batch["range_image"]}
-    preflight(model, batch)

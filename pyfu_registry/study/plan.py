@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..recipe.schema import Recipe
-from ..train.layout import stage_place
+from ..train.stage_files import stage_files
 
 
 @dataclass
@@ -48,7 +48,7 @@ class RunNode:
 
 def run_stage_keys(recipe: Recipe, store: Path, device_type: str) -> list[tuple[str, str]]:
     """``(stage name, fingerprint)`` of each of the recipe's stages in the store layout."""
-    return [(stage.name, stage_place(recipe, i, store, store, device_type).fingerprint.digest)
+    return [(stage.name, stage_files(recipe, i, store, store, device_type).fingerprint.digest)
             for i, stage in enumerate(recipe.train.stages)]
 
 

@@ -4,7 +4,7 @@ checkpoint, on CPU, one GPU or many through ``torchrun``.
 A stage run is set-up (:meth:`StageRunner.prepare`), a short loop of steps
 (:meth:`StageRunner.loop`, :meth:`StageRunner.step`) and callbacks (:mod:`.callbacks`) for
 logging, progress, validation, checkpoints, end-of-stage checks and curves. The hand-over
-between stages is :mod:`.handover`; where a stage's files live, :mod:`.layout`; what makes a
+between stages is :mod:`.handover`; a stage's files (where, resume or reuse, lock), :mod:`.stage_files`; what makes a
 stage's result, :mod:`.fingerprint`.
 """
 
@@ -26,14 +26,12 @@ from torch.utils.data import DataLoader, Dataset
 
 from ..data.digest import data_digest
 from ..errors import PyfuError
-from ..locks import LockHeld, folder_lock
 from ..outputs import prepare_output_dir
 from ..recipe.schema import Recipe
 from ..status_lines import say_progress
 from ..threads import apply_thread_default
 from . import callbacks as cb
-from .checkpoint import (CheckpointRecord, capture_rng, load_model_state,
-                         model_state, restore_rng, save_checkpoint, stale_temporaries)
+from .checkpoint import CheckpointRecord, capture_rng, load_model_state, model_state, restore_rng
 from .config import StageConfig
 from .data_feed import DataSource, ResumableSampler, augment_options, to_device
 from .distributed import (DistContext, RankLost, any_rank, barrier, check_identical, collective_failure, gather_objects,
@@ -42,14 +40,13 @@ from .fingerprint import StageFingerprint
 from .freeze import float_checksum, module_digests, set_train_mode, trainable_parameters
 from .handover import HandOver, freeze, hand_over
 from .interrupt import StopSignals, TrainingInterrupted
-from .layout import StagePlace, stage_place
 from .loggers import LoggerCallback
 from .losses import cached_class_weights, weighted_cross_entropy
 from .metrics_log import MetricsLog
 from .optimizer import make_optimizer
 from .precision import Precision, parse_precision
-from .resume import own_checkpoint
 from .schedule import PolySchedule
+from .stage_files import StageFiles, hold_lock, stage_files
 from .stages import Stage, build_stage
 from .state import StageState
 from .validation import class_names, format_valid, stage_num_classes, validate_stage
@@ -129,9 +126,9 @@ def batch_report(batch: dict) -> str:
 class StageRunner:
     """Runs one stage of a recipe (see :func:`train`): set-up, the loop, callbacks."""
 
-    def __init__(self, recipe: Recipe, place: StagePlace, work_dir: Path, ctx: DistContext, *, resume: bool,
+    def __init__(self, recipe: Recipe, place: StageFiles, work_dir: Path, ctx: DistContext, *, resume: bool,
                  overwrite: bool, stop_after: int | None, model_factory: ModelFactory, data: DataSource,
-                 precision: Precision, in_store: bool = False, run_dir: Path | None = None) -> None:
+                 precision: Precision, run_dir: Path | None = None) -> None:
         self.recipe = recipe
         self.place = place
         self.index = place.index
@@ -144,7 +141,7 @@ class StageRunner:
         self.ctx = ctx
         self.resume = resume
         self.overwrite = overwrite
-        self.in_store = in_store
+        self.in_store = place.in_store
         self.stop_after = stop_after
         self.model_factory = model_factory
         self.data = data
@@ -157,14 +154,13 @@ class StageRunner:
         """In the stage store, hold the entry's lock (waiting for another run training it), then
         :meth:`run_locked`."""
         with ExitStack() as stack:
-            if self.in_store:
-                hold_lock(stack, self.ctx, self.dir, f"stage store entry of stage {self.config.name!r}", wait=True)
+            self.place.hold_lock(stack, self.ctx)
             result = self.run_locked()
         return result
 
     def run_locked(self) -> StageResult:
         """Skip (finished), or set up, restore or start, loop, and finish the stage."""
-        resumed = own_checkpoint(self.place, resume=self.resume, overwrite=self.overwrite, in_store=self.in_store)
+        resumed = self.place.own_checkpoint(resume=self.resume, overwrite=self.overwrite)
         if resumed is not None and resumed.complete:
             return self._skip_complete(resumed)
         seed_everything(self.recipe.train.seed)
@@ -289,7 +285,7 @@ class StageRunner:
         ctx = self.ctx
         if ctx.is_main:
             prepare_output_dir(self.dir, "stage folder")
-            for tmp in stale_temporaries(self.dir):
+            for tmp in self.place.stale_temporaries():
                 tmp.unlink(missing_ok=True)
             if resumed is not None:
                 self.log.truncate_after(int(resumed.iteration))
@@ -459,7 +455,7 @@ class StageRunner:
             handover=state.handover.to_payload(), fingerprint=self.fingerprint.to_payload(),
             **recipe_payload(self.recipe), **plugin_metadata(),
             rank_checksum=extra.get("rank_checksum"), frozen_check=extra.get("frozen_check"))
-        save_checkpoint(self.ckpt_path, record.to_payload())
+        self.place.save(record)
 
     def validate(self, state: StageState) -> None:
         """Validation mIoU on rank 0 (when there is a validation split), then a barrier."""
@@ -504,20 +500,6 @@ class StageRunner:
 
 
 # --- entry point -------------------------------------------------------------------------------
-
-def hold_lock(stack: ExitStack, ctx: DistContext, folder: Path, what: str, *, wait: bool = False) -> None:
-    """Rank 0 takes ``folder``'s lock into ``stack`` (:mod:`..locks`); every rank learns whether it
-    could, and raises :class:`LockHeld` if not (rank 0's names the holder)."""
-    refused: PyfuError | None = None
-    if ctx.is_main:
-        try:
-            stack.enter_context(folder_lock(folder, what, wait=wait))
-        except PyfuError as error:
-            refused = error
-    if any_rank(ctx, refused is not None):
-        raise refused or LockHeld(f"rank 0 could not lock {what} {folder}")
-    barrier(ctx)
-
 
 def select_stages(recipe: Recipe, names: Sequence[str] | None) -> list[int]:
     """Indices (recipe order) of the stages to run; all when ``names`` is None."""
@@ -582,7 +564,7 @@ def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Pat
     apply_thread_default(recipe.train.threads, log=False)
     model_factory = model_factory or default_model_factory
     data = data or DataSource.default()
-    from ..graph.guard import preflight_recipe  # one batch through the model before any stage trains
+    from .preflight import preflight_recipe  # one batch through the model before any stage trains
 
     preflight_recipe(recipe, [recipe.train.stages[i].name for i in indices], data.build_dataset, data.collate,
                      ctx.device)
@@ -590,10 +572,10 @@ def _train_stages(recipe: Recipe, indices: list[int], work_dir: Path, store: Pat
     results = []
     for index in indices:
         where["stage"] = recipe.train.stages[index].name
-        place = stage_place(recipe, index, work_dir, store, ctx.device.type)
+        place = stage_files(recipe, index, work_dir, store, ctx.device.type)
         runner = StageRunner(recipe, place, work_dir, ctx, resume=resume, overwrite=overwrite,
                              stop_after=stop_after, model_factory=model_factory, data=data, precision=precision,
-                             in_store=store is not None, run_dir=run_dir)
+                             run_dir=run_dir)
         result = runner.run()
         results.append(result)
         if not result.complete:

@@ -12,9 +12,10 @@ from typing import Any
 from torch import nn
 
 from ..recipe.schema import Recipe
-from .checkpoint import CheckpointError, check_finite, load_checkpoint, load_model_state
+from .checkpoint import CheckpointError, load_model_state
 from .freeze import apply_freeze, checkpoint_digests, module_digests
 from .head_init import start_head_from_lidar
+from .stage_files import upstream_checkpoint
 from .stages import Stage
 
 log = logging.getLogger(__name__)
@@ -49,27 +50,20 @@ def required_modules(stage: Stage) -> tuple[str, ...]:
 
 
 def hand_over(recipe: Recipe, model: nn.Module, stage: Stage, source: Path | None) -> HandOver:
-    """Load ``source`` (the previous stage's checkpoint or ``init_from``) into ``model``, strictly unless
+    """Load ``source`` (the previous stage's checkpoint or ``init_from``, checked by
+    :func:`.stage_files.upstream_checkpoint`) into ``model``, strictly unless
     the stage says ``strict_load: false``; a fusion stage may then start its pyramid head from the
     lidar head (:mod:`.head_init`). Called on a fresh start only (a resume loads the stage's own state)."""
     config = stage.config
     required = required_modules(stage)
     record = HandOver()
-    if source is None:
+    payload = upstream_checkpoint(config.name, source)
+    if payload is None:
         if required and config.strict_load:
             raise CheckpointError(
                 f"stage {config.name!r} trains on frozen pretrained {', '.join(required)} but the "
                 "recipe runs no stage before it: set init_from to a checkpoint (or strict_load: false)")
     else:
-        if not source.is_file():
-            raise CheckpointError(
-                f"stage {config.name!r} starts from {source}, which does not exist: run the previous stage "
-                "first (pyfu train --stages ...) or set the stage's init_from")
-        payload = load_checkpoint(source)
-        if not payload.get("complete", False):
-            raise CheckpointError(f"{source} is from an unfinished stage {payload.get('stage')!r} "
-                                  f"(iteration {payload.get('iteration')}): finish it with --resume first")
-        check_finite(payload["model"], f"checkpoint {source}")
         info = load_model_state(model, payload["model"], required=required, strict=config.strict_load,
                                 source=f"checkpoint {source}")
         record.modules = info["modules"]
