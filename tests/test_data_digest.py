@@ -69,3 +69,22 @@ def test_an_edited_class_weight_cache_is_counted_again(tmp_path, capsys):
     # The data changed: the old entry is not this data's.
     other = cached_class_weights(cache, "lidar", {"data": "y"}, iter([torch.tensor([2, 2, 1])]), 3)
     assert other != first
+
+
+def test_data_synth_records_a_content_digest_that_holds_while_the_files_are_untouched(tmp_path):
+    from pyfu_registry.data.digest import DIGEST_FILE, content_digest, listing_digest
+
+    root = tmp_path / "data"
+    _regenerate(root, seed=3)
+    record = json.loads((root / DIGEST_FILE).read_text())
+    assert record["content"] == content_digest(root) and record["listing"] == listing_digest(root.resolve())
+    assert data_digest(root) == record["content"]
+    _regenerate(root, seed=3)  # the same data written again (new times): the same digest, stages reusable
+    assert data_digest(root) == record["content"]
+    scan = next((root / "sequences" / "00" / "velodyne").glob("*.bin"))
+    scan.write_bytes(scan.read_bytes()[:-16])  # edited after data synth: the record no longer applies
+    (root / "stats.json").write_text((root / "stats.json").read_text() + " ")  # (the per-process cache key)
+    assert data_digest(root) == listing_digest(root.resolve()) != record["content"]
+    _regenerate(root, seed=4)  # other data
+    assert data_digest(root) not in (record["content"], listing_digest(root.resolve()))
+    assert data_digest(root) == json.loads((root / DIGEST_FILE).read_text())["content"]

@@ -44,6 +44,7 @@ from ...geometry.pandaset_geometry import (
     FRONT_CAMERA_HW, FRONT_CAMERA_INTRINSICS, front_camera_from_lidar,
 )
 from .._io import atomic_path, write_image_atomic, write_text_atomic
+from ..digest import write_data_digest
 from ..label_config import load_label_config
 from .camera import render
 from .lidar import ScannerConfig, scan
@@ -263,4 +264,5 @@ def write_pandaset(out: str | Path, config: PandaSetSynthConfig, *, overwrite: b
                       "step_m": config.step_m},
     }
     write_text_atomic(root / STATS_FILE, json.dumps(stats, indent=2) + "\n")
+    write_data_digest(root)  # the content digest, taken over what was just written
     return stats

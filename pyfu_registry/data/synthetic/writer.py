@@ -28,6 +28,7 @@ import numpy as np
 from ...errors import DataError
 from ...geometry.calibration import write_kitti_calib, write_poses
 from .._io import atomic_path, read_file_bytes, write_image_atomic, write_text_atomic
+from ..digest import DIGEST_FILE, write_data_digest
 from ..semantic_kitti import frame_paths, sequence_dir, write_label, write_scan
 from .camera import kitti_like_calibration, render
 from .lidar import ScannerConfig, scan
@@ -125,6 +126,7 @@ def clear_for_new_run(root: Path, sequence_dirs: list[Path], frame_folders: dict
     for path in stale:
         path.unlink()
     (root / STATS_FILE).unlink(missing_ok=True)
+    (root / DIGEST_FILE).unlink(missing_ok=True)
 
 
 def die_with_parent() -> None:
@@ -198,6 +200,7 @@ def write_dataset(out: str | Path, config: SynthConfig, *, workers: int = 1, ove
         },
     }
     write_text_atomic(root / STATS_FILE, json.dumps(stats, indent=2) + "\n")
+    write_data_digest(root)  # the content digest, taken over what was just written
     return stats
 
 
