@@ -33,7 +33,7 @@ from .graph.assemble import assemble
 from .graph.guard import ContractBroken
 from .graph.modules import PyFuModel
 from .graph.validate import GraphPlan, ResolvedPlugin, validate_recipe
-from .outputs import guarded_path
+from .outputs import guarded_path, prepare_output_dir
 from .recipe.schema import Recipe
 from .registry import Registry
 
@@ -164,6 +164,7 @@ def export_onnx(
         raise ExportError(f"output file {target} must end in .onnx")
     if not target.parent.is_dir():
         raise ExportError(f"output folder {target.parent} does not exist")
+    prepare_output_dir(target.parent, "the export's folder (--out)")  # read-only or full: refused before minutes of work
     onnxruntime = _import_onnxruntime()
     say(EXPORT_PHASES[0])
     plan, model, weights = load_model(recipe, checkpoint, registry, need_fusion=use_camera,
