@@ -36,6 +36,11 @@ TRAINING = ("tests/test_train_resume.py", "tests/test_train_stages.py", "tests/t
 UNIT = "tests/test_unit_freeze_checkpoint.py"
 
 
+# Source folders installed under another name (pyproject.toml's package-dir): mutmut names a mutant
+# by its path, so the scratch copy holds the folder under the import name as well.
+PACKAGE_DIRS = {"plugins": "pyfu_plugins"}
+
+
 @dataclass(frozen=True)
 class Target:
     """A module to mutate: its file, the functions to mutate (all when empty) and the tests that cover it."""
@@ -45,8 +50,14 @@ class Target:
     functions: tuple[str, ...] = ()
 
     @property
+    def package_source(self) -> str:
+        """The file's path under its import name: ``plugins/`` is installed as ``pyfu_plugins``."""
+        top, _, rest = self.source.partition("/")
+        return f"{PACKAGE_DIRS.get(top, top)}/{rest}"
+
+    @property
     def module(self) -> str:
-        return self.source.removesuffix(".py").replace("/", ".")
+        return self.package_source.removesuffix(".py").replace("/", ".")
 
     def mutant_patterns(self) -> list[str]:
         """mutmut name patterns (fnmatch) of the mutants to run; methods are named ``xǁClassǁmethod``,
@@ -190,8 +201,12 @@ def expand_tests(patterns: tuple[str, ...], root: Path = REPO) -> list[str]:
 
 def write_config(work: Path, target: Target, debug: bool) -> None:
     """mutmut reads ``[mutmut]`` from setup.cfg when pyproject.toml has no ``[tool.mutmut]``."""
-    lines = ["[mutmut]", "source_paths = pyfu_registry", f"only_mutate = {target.source}",
-             "also_copy =", "    recipes", "    plugins",
+    top = target.package_source.split("/")[0]
+    if top != target.source.split("/")[0]:  # e.g. plugins/ imported as pyfu_plugins: mutate it under that name
+        shutil.copytree(work / target.source.split("/")[0], work / top, dirs_exist_ok=True)
+    copied = [d for d in ("pyfu_registry", "pyfu_plugins", "recipes", "plugins") if d != top and (work / d).exists()]
+    lines = ["[mutmut]", f"source_paths = {top}", f"only_mutate = {target.package_source}",
+             "also_copy =", *[f"    {d}" for d in copied],
              "pytest_add_cli_args_test_selection ="]
     lines += [f"    {test}" for test in expand_tests(target.tests, work)]
     lines += ["pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",

@@ -75,3 +75,53 @@ def test_payload_round_trip_and_tampering_refused(tmp_path):
         StageFingerprint.from_payload(payload)
     with pytest.raises(FingerprintError, match="not in the recipe"):
         stage_fingerprint(_recipe(tmp_path), "nope", {})
+
+
+def _leaves(prefix: str, value) -> dict:
+    """Dotted recipe paths of every leaf (lists indexed ``[i]``, as the recipe's own paths)."""
+    if isinstance(value, dict):
+        out = {}
+        for key, item in value.items():
+            out.update(_leaves(f"{prefix}.{key}" if prefix else key, item))
+        return out or {prefix: value}
+    if isinstance(value, list) and value and any(isinstance(v, (dict, list)) for v in value):
+        out = {}
+        for i, item in enumerate(value):
+            out.update(_leaves(f"{prefix}[{i}]", item))
+        return out
+    return {prefix: value}
+
+
+# Written from the documented rule (docs/training.md, "The stage fingerprint"), not from the code:
+# which recipe sections each stage's result depends on, and what stays out of every stage.
+STAGE_MODEL = {"lidar": ("num_classes", "checkpoint", "lidar_backbone"),
+               "camera": ("num_classes", "checkpoint", "lidar_backbone", "camera_backbone"),
+               "fusion": None}
+FREE_STAGE = ("checkpoint_every", "val_every", "val_batches", "init_from")
+
+
+@pytest.mark.parametrize("stage", ["lidar", "camera", "fusion"])
+def test_every_recipe_value_that_decides_a_stage_is_in_its_fingerprint(tmp_path, stage):
+    """Each leaf of ``data``, the stage's model parts, its own config (less the free keys), and the
+    seed, precision and sync-batchnorm switches is a part, with the recipe's value; nothing else is."""
+    recipe = _recipe(tmp_path, overrides=["train.stages[2].camera_lr=0.5", "train.sync_batchnorm=true"])
+    index = [s.name for s in recipe.train.stages].index(stage)
+    dump = recipe.model_dump(mode="json")
+    expected = _leaves("data", dump["data"])
+    model_keys = STAGE_MODEL[stage] or [k for k in dump["model"] if k != "guard"]
+    for key in model_keys:
+        expected.update(_leaves(f"model.{key}", dump["model"][key]))
+    own = {k: v for k, v in dump["train"]["stages"][index].items() if k not in FREE_STAGE}
+    expected.update(_leaves(f"train.stages[{index}]", own))
+    expected.update({"train.seed": dump["train"]["seed"], "train.precision": dump["train"]["precision"],
+                     "train.sync_batchnorm": True, "device.type": "cpu"})
+    parts = stage_fingerprint(recipe, stage, {}, device_type="cpu").parts
+    got = {p: v for p, v in parts.items() if not p.startswith(("plugins.", "fingerprint.", "data.digest"))}
+    assert got == expected
+    # and each of them moves the digest: one value changed at a time
+    base = stage_fingerprint(recipe, stage, {}, device_type="cpu").digest
+    for path, value in (("train.seed", 7), (f"train.stages[{index}].optimizer.poly_power", 2.5),
+                        (f"train.stages[{index}].iterations", 17)):
+        other = _recipe(tmp_path, overrides=["train.stages[2].camera_lr=0.5", "train.sync_batchnorm=true",
+                                             f"{path}={value}"])
+        assert stage_fingerprint(other, stage, {}, device_type="cpu").digest != base, path

@@ -1,0 +1,176 @@
+"""The training engine's small parts by hand, without training: the poly schedule (and that the
+recipe's power reaches it), the optimizer's groups and settings, the class weights and the loss,
+and what each stage trains, feeds and compares with."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from pyfu_registry import build_model, load_recipe
+from pyfu_registry.errors import PyfuError
+from pyfu_registry.train.config import StageConfig
+from pyfu_registry.train.losses import count_labels, log_frequency_weights, weighted_cross_entropy
+from pyfu_registry.train.optimizer import make_optimizer
+from pyfu_registry.train.schedule import PolySchedule
+from pyfu_registry.train.stages import build_stage
+
+DEMO = Path(__file__).resolve().parent.parent / "recipes" / "demo_cpu.yaml"
+
+
+def _optimizer(lrs=(0.1, 0.01)) -> torch.optim.Optimizer:
+    return torch.optim.SGD([{"params": [nn.Parameter(torch.zeros(1))], "lr": lr} for lr in lrs], lr=lrs[0])
+
+
+def test_poly_schedule_by_hand_with_its_power() -> None:
+    optimizer = _optimizer()
+    schedule = PolySchedule(optimizer, 10, power=2.0)
+    assert [g["lr"] for g in optimizer.param_groups] == [0.1, 0.01]  # factor 1 at iteration 0
+    for i in range(1, 11):
+        schedule.step()
+        factor = (1 - i / 10) ** 2.0
+        assert schedule.factor(i) == pytest.approx(factor)
+        assert [g["lr"] for g in optimizer.param_groups] == pytest.approx([0.1 * factor, 0.01 * factor])
+        assert schedule.lr() == pytest.approx(0.1 * factor)
+    assert schedule.factor(12) == 0.0  # past the end: zero, not a complex number
+    assert PolySchedule(_optimizer(), 10).factor(5) == pytest.approx(0.5 ** 0.9)  # the paper's default power
+    with pytest.raises(ValueError, match="max_iterations"):
+        PolySchedule(_optimizer(), 0)
+
+
+def test_poly_schedule_state_round_trip() -> None:
+    schedule = PolySchedule(_optimizer(), 8, power=1.5)
+    for _ in range(3):
+        schedule.step()
+    state = schedule.state_dict()
+    assert state == {"iteration": 3, "base_lrs": [0.1, 0.01], "max_iterations": 8, "power": 1.5}
+    other_optimizer = _optimizer((0.5, 0.5))
+    other = PolySchedule(other_optimizer, 8, power=1.5)
+    other.load_state_dict(state)
+    assert other.iteration == 3
+    assert [g["lr"] for g in other_optimizer.param_groups] == pytest.approx([0.1 * (5 / 8) ** 1.5, 0.01 * (5 / 8) ** 1.5])
+
+
+def test_the_recipes_power_and_optimizer_settings_reach_the_engine(tiny_root, tmp_path) -> None:
+    """A real stage run: the learning rate logged at each step follows the recipe's poly_power."""
+    from pyfu_registry.train.engine import train
+    from train_fixtures import tiny_recipe
+
+    stages = [{"name": "lidar", "iterations": 4, "batch_size": 2,
+               "optimizer": {"name": "sgd", "lr": 0.04, "momentum": 0.5, "weight_decay": 0.001, "poly_power": 3.0}}]
+    recipe = tiny_recipe(tiny_root, tmp_path / "run", stages, overrides=["train.log_every=1"])
+    train(recipe)
+    records = [json.loads(line) for line in (tmp_path / "run" / "lidar" / "metrics.jsonl").read_text().splitlines()]
+    lrs = {r["iteration"]: r["lr"] for r in records if r.get("event") == "train"}
+    assert sorted(lrs) == [1, 2, 3, 4]
+    for iteration, lr in lrs.items():  # logged after the step: the rate of the next one
+        assert lr == pytest.approx(0.04 * (1 - iteration / 4) ** 3.0, abs=1e-12), iteration
+
+
+def _stage_config(stage: str, **optimizer) -> StageConfig:
+    return StageConfig(name=stage, iterations=1, optimizer=optimizer or {"name": "sgd", "lr": 0.1})
+
+
+def _params() -> list[tuple[str, nn.Parameter]]:
+    return [(n, nn.Parameter(torch.zeros(1))) for n in
+            ("lidar_backbone.w", "camera_backbone.w", "fusion_network.w", "camera_backbone.b")]
+
+
+def test_sgd_and_adam_take_the_recipes_settings() -> None:
+    params = _params()
+    sgd = make_optimizer(_stage_config("lidar", name="sgd", lr=0.2, momentum=0.7, weight_decay=0.003), params)
+    assert isinstance(sgd, torch.optim.SGD)
+    (group,) = sgd.param_groups
+    assert (group["lr"], group["momentum"], group["weight_decay"]) == (0.2, 0.7, 0.003)
+    adam = make_optimizer(_stage_config("lidar", name="adam", lr=0.01, weight_decay=0.02), params)
+    assert isinstance(adam, torch.optim.Adam)
+    assert (adam.param_groups[0]["lr"], adam.param_groups[0]["weight_decay"]) == (0.01, 0.02)
+
+
+def test_the_camera_backbone_is_its_own_group_in_the_fusion_stage_only() -> None:
+    params = _params()
+    names = {id(p): n for n, p in params}
+
+    def groups(optimizer):
+        return [(sorted(names[id(p)] for p in g["params"]), g["lr"]) for g in optimizer.param_groups]
+
+    fusion = StageConfig(name="fusion", iterations=1, train_camera=True, camera_lr=0.001,
+                         optimizer={"name": "sgd", "lr": 0.1})
+    assert groups(make_optimizer(fusion, params)) == [
+        (["fusion_network.w", "lidar_backbone.w"], 0.1), (["camera_backbone.b", "camera_backbone.w"], 0.001)]
+    no_rate = StageConfig(name="fusion", iterations=1, train_camera=True, optimizer={"name": "sgd", "lr": 0.1})
+    assert groups(make_optimizer(no_rate, params))[1] == (["camera_backbone.b", "camera_backbone.w"], 0.1)
+    assert groups(make_optimizer(_stage_config("camera"), params)) == [
+        (["camera_backbone.b", "camera_backbone.w", "fusion_network.w", "lidar_backbone.w"], 0.1)]
+    assert groups(make_optimizer(_stage_config("lidar"), params)) == [(["fusion_network.w", "lidar_backbone.w"], 0.1)]
+
+
+def test_label_counts_and_log_frequency_weights_by_hand() -> None:
+    labels = [torch.tensor([[0, 1, 1], [2, 9, -1]]), torch.tensor([1, 3])]
+    counts = count_labels(labels, 4)
+    assert counts == [1, 3, 1, 1]  # 9 and -1 are out of range: not counted
+    n = 5
+    assert log_frequency_weights(counts) == pytest.approx([0.0, math.log(n / 3), math.log(n / 1), math.log(n / 1)])
+    assert log_frequency_weights([4, 0, 2]) == [0.0, 0.0, 0.0]  # absent class: 0; log(2/2) = 0
+    assert log_frequency_weights([5, 0, 0]) == [0.0, 0.0, 0.0]  # nothing labelled
+
+
+def test_weighted_cross_entropy_by_hand() -> None:
+    logits = torch.tensor([[[[2.0, 0.0, 1.0]], [[0.0, 1.0, 1.0]], [[1.0, 3.0, 0.0]]]])  # 1 x 3 x 1 x 3
+    target = torch.tensor([[[1, 2, 0]]])
+    weight = torch.tensor([0.0, 2.0, 0.5])
+    log_p = torch.log_softmax(logits, dim=1)[0, :, 0]
+    expected = (2.0 * -log_p[1, 0] + 0.5 * -log_p[2, 1]) / (2.0 + 0.5)  # pixel 3 is ignore (class 0)
+    assert weighted_cross_entropy(logits, target, weight).item() == pytest.approx(expected.item())
+    unweighted = (-log_p[1, 0] - log_p[2, 1]) / 2
+    assert weighted_cross_entropy(logits, target, None).item() == pytest.approx(unweighted.item())
+    empty = weighted_cross_entropy(logits.requires_grad_(), torch.zeros_like(target), weight)
+    assert empty.item() == 0.0 and empty.requires_grad  # no labelled pixel: zero, still on the graph
+    half = weighted_cross_entropy(logits.detach().to(torch.bfloat16), target, weight)
+    assert half.dtype == torch.float32
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_model(load_recipe(DEMO))
+
+
+def test_what_each_stage_trains_feeds_and_compares_with(model) -> None:
+    recipe = load_recipe(DEMO)
+    batch = {"range_image": torch.randn(2, 5, 32, 512), "camera_image": torch.randn(2, 3, 96, 320),
+             "range_labels": torch.arange(2 * 32 * 512).reshape(2, 32, 512) % 20,
+             "camera_labels": torch.zeros(2, 96, 320, dtype=torch.long) + 3,
+             "mapping": torch.zeros(2, 20, 118, 2)}
+    configs = {s.name: s for s in recipe.train.stages}
+    lidar = build_stage(configs["lidar"], model)
+    assert lidar.trainable == ("lidar_backbone",) and lidar.purpose == "lidar" and lidar.requires == ()
+    assert lidar.frozen_inputs(batch)[0] is batch["range_image"] and lidar.target(batch) is batch["range_labels"]
+    assert tuple(lidar.part(batch["range_image"]).shape) == (2, 20, 32, 512)  # its own logits at input size
+    camera = build_stage(configs["camera"], model)
+    assert camera.trainable == ("camera_backbone",) and camera.target(batch) is batch["camera_labels"]
+    assert camera.frozen_inputs(batch)[0] is batch["camera_image"]
+    fusion = build_stage(configs["fusion"], model)
+    assert fusion.trainable == ("fusion_network",) and fusion.requires == ("lidar_backbone", "camera_backbone")
+    assert not fusion.find_unused_parameters
+    crop = model.crop
+    assert torch.equal(fusion.target(batch),
+                       batch["range_labels"][:, crop.top:crop.top + crop.height, crop.left:crop.left + crop.width])
+    lidar_features, camera_features, mapping = fusion.frozen_inputs(batch)
+    assert mapping is batch["mapping"] and not camera_features.logits.requires_grad  # run under no_grad
+    trained_camera = build_stage(configs["fusion"].model_copy(update={"train_camera": True}), model)
+    assert trained_camera.trainable == ("fusion_network", "camera_backbone") and trained_camera.find_unused_parameters
+    assert trained_camera.frozen_inputs(batch)[1] is batch["camera_image"]  # the camera backbone runs in the part
+    assert trained_camera.part.camera_backbone is model.camera_backbone
+
+
+def test_a_lidar_only_recipe_has_no_camera_or_fusion_stage() -> None:
+    lidar_only = build_model(load_recipe(DEMO.with_name("demo_lidar_only.yaml")))
+    with pytest.raises(PyfuError, match="stage 'camera' needs model.camera_backbone"):
+        build_stage(_stage_config("camera"), lidar_only)
+    with pytest.raises(PyfuError, match="stage 'fusion' needs a camera backbone and a fusion network"):
+        build_stage(_stage_config("fusion"), lidar_only)
