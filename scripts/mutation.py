@@ -122,6 +122,59 @@ TARGETS: dict[str, Target] = {
     "resample": Target("pyfu_registry/geometry/resample.py",
                        ("tests/test_specs_and_resample.py", "tests/test_geometry_camera.py",
                         "tests/test_graph_wiring.py")),
+    # Issue 19: every core module, each with the tests that exercise it (hand-computed and
+    # constant-model tests first; training only where the module is the engine's).
+    "graph_assemble": Target("pyfu_registry/graph/assemble.py",
+                             ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py", "tests/test_guard_runtime.py::test_guards_cover_every_plugin_module_with_its_plan_spec")),
+    "graph_guard": Target("pyfu_registry/graph/guard.py",
+                          ("tests/test_guard_runtime.py::test_first_mode_checks_once_per_input_size",
+                           "tests/test_guard_runtime.py::test_always_mode_checks_every_call",
+                           "tests/test_guard_runtime.py::test_the_guard_stays_out_of_tracing_and_export",
+                           "tests/test_guard_runtime.py::test_guards_cover_every_plugin_module_with_its_plan_spec",
+                           "tests/test_unit_guard.py",
+                           "tests/test_promises.py::test_the_guard_*", "tests/test_promises.py::test_first_nonfinite_*")),
+    "graph_summary": Target("pyfu_registry/graph/summary.py",
+                            ("tests/test_paper_fidelity.py", "tests/test_messages_and_plan.py")),
+    "contracts": Target("pyfu_registry/contracts.py",
+                        ("tests/test_unit_contracts.py", "tests/test_promises.py::test_the_guard_*",
+                         "tests/test_guard_runtime.py::test_first_mode_checks_once_per_input_size")),
+    "specs": Target("pyfu_registry/specs.py",
+                    ("tests/test_unit_contracts.py", "tests/test_specs_and_resample.py", "tests/test_graph_validation.py")),
+    "conformance_checks": Target("pyfu_registry/conformance/checks.py",
+                                 ("tests/test_conformance.py", "tests/test_promises.py::test_the_kit_*")),
+    "conformance_inputs": Target("pyfu_registry/conformance/inputs.py", ("tests/test_conformance.py",)),
+    "conformance_report": Target("pyfu_registry/conformance/report.py", ("tests/test_conformance.py",)),
+    "conformance_select": Target("pyfu_registry/conformance/select.py", ("tests/test_conformance.py",)),
+    "fingerprint": Target("pyfu_registry/train/fingerprint.py",
+                          ("tests/test_train_fingerprint.py", "tests/test_unit_resume.py")),
+    "schedule": Target("pyfu_registry/train/schedule.py",
+                       ("tests/test_unit_training_parts.py::test_poly_*", "tests/test_train_resume.py::test_poly_schedule_per_iteration")),
+    "losses": Target("pyfu_registry/train/losses.py",
+                     ("tests/test_unit_training_parts.py::test_label_*", "tests/test_unit_training_parts.py::test_weighted_*",
+                      "tests/test_train_resume.py::test_class_weights_log_frequency_and_cache",
+                      "tests/test_train_resume.py::test_weighted_cross_entropy_ignores_class_zero",
+                      "tests/test_data_digest.py::test_an_edited_class_weight_cache_is_counted_again")),
+    "optimizer": Target("pyfu_registry/train/optimizer.py",
+                        ("tests/test_unit_training_parts.py::test_sgd_*", "tests/test_unit_training_parts.py::test_the_camera_*")),
+    "stages": Target("pyfu_registry/train/stages.py",
+                     ("tests/test_unit_training_parts.py::test_what_*", "tests/test_unit_training_parts.py::test_a_lidar_*",
+                      "tests/test_unit_handover.py")),
+    "callbacks": Target("pyfu_registry/train/callbacks.py", ("tests/test_train_stages.py", "tests/test_train_resume.py")),
+    "interrupt": Target("pyfu_registry/train/interrupt.py", ("tests/test_unit_interrupt.py",)),
+    "study_plan": Target("pyfu_registry/study/plan.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
+    "study_schema": Target("pyfu_registry/study/schema.py", ("tests/test_study_schema.py",)),
+    "study_records": Target("pyfu_registry/study/records.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
+    "study_report": Target("pyfu_registry/study/report.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
+    "study_runner": Target("pyfu_registry/study/runner.py", ("tests/test_study_run.py",)),
+    "export": Target("pyfu_registry/export.py", ("tests/test_export_onnx.py", "tests/test_guarded_writes.py::test_export_*")),
+    "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
+    "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
+    "datasets": Target("pyfu_registry/data/datasets.py",
+                       ("tests/test_data_datasets.py", "tests/test_transforms.py", "tests/test_data_kitti_semantic.py")),
+    "irb": Target("plugins/fusion/irb.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "brb_bb": Target("plugins/fusion/brb_bb.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "lidar_semantic": Target("plugins/heads/lidar_semantic.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
 }
 
 STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")
@@ -191,11 +244,19 @@ def copy_tree(destination: Path, revision: str | None = None) -> None:
 
 
 def expand_tests(patterns: tuple[str, ...], root: Path = REPO) -> list[str]:
-    """Test files (globs allowed) and node ids (``file::test``) that exist under ``root``."""
+    """Test files (globs allowed) and node ids (``file::test``, the test's name a glob too) that exist under ``root``."""
+    from fnmatch import fnmatch
+
     found = set()
     for pattern in patterns:
         path, sep, node = pattern.partition("::")
-        found |= {str(p.relative_to(root)) + sep + node for p in root.glob(path)}
+        for file in root.glob(path):
+            rel = str(file.relative_to(root))
+            if "*" not in node:
+                found.add(rel + sep + node)
+                continue
+            names = re.findall(r"^def (test_\w+)", file.read_text(encoding="utf-8"), flags=re.MULTILINE)
+            found |= {f"{rel}::{name}" for name in names if fnmatch(name, node)}
     return sorted(found)
 
 

@@ -1,0 +1,158 @@
+"""The run-time guard by hand, on tiny modules: when it checks (mode, a new size, dtype or autocast
+state), what it checks (each axis, the batch, dtype, finiteness, inputs left alone), the reference
+grid in its message, and which plugin :func:`first_nonfinite` names."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from pyfu_registry.graph.guard import ContractBroken, ContractGuard, attach_guard, first_nonfinite, guards
+from pyfu_registry.specs import FeatureSpec
+
+
+class Shaped(nn.Module):
+    """Returns zeros of ``channels`` on the input's grid, or of a forced shape on chosen calls."""
+
+    def __init__(self, channels: int = 3) -> None:
+        super().__init__()
+        self.channels = channels
+        self.lie_on: set[int] = set()
+        self.lie: tuple[int, ...] | None = None
+        self.calls = 0
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        self.calls += 1
+        if self.calls in self.lie_on and self.lie is not None:
+            return torch.zeros(self.lie, dtype=x.dtype)
+        return x[:, :1].expand(-1, self.channels, -1, -1) * 0
+
+
+def _guarded(mode: str = "first", reference=None, channels: int = 3) -> tuple[Shaped, ContractGuard]:
+    module = Shaped(channels)
+    guard = ContractGuard("fusion_block", "liar", "fusion.levels[0].block", FeatureSpec(3), mode=mode,
+                          reference=reference)
+    attach_guard(module, guard)
+    return module, guard
+
+
+def test_first_mode_checks_each_new_size_dtype_and_autocast_state_once() -> None:
+    module, guard = _guarded()
+    x = torch.zeros(2, 4, 5, 6)
+    module(x)
+    module.lie_on, module.lie = {2}, (2, 3, 5, 7)
+    module(x)  # the same case again: not checked (mode first)
+    assert len(guard.checked) == 1
+    module.lie_on = {3}
+    with pytest.raises(ContractBroken, match=r"got 3 channels 5×7 \(stride 1x0\.857 instead of 1x1\)"):
+        module(torch.zeros(2, 4, 5, 6).double())  # a new dtype is a new case
+    module.lie_on = set()
+    module(torch.zeros(2, 4, 3, 3))
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        module(x)
+    assert len(guard.checked) == 3  # (5x6 fp32), (3x3 fp32), (5x6 fp32 under autocast)
+
+
+def test_always_mode_checks_every_call_and_off_attaches_nothing() -> None:
+    module, _ = _guarded("always")
+    x = torch.zeros(2, 4, 5, 6)
+    module(x)
+    module.lie_on, module.lie = {2}, (2, 3, 5, 7)
+    with pytest.raises(ContractBroken):
+        module(x)
+    off, _ = _guarded("off")
+    off.lie_on, off.lie = {1}, (2, 3, 5, 7)
+    off(x)  # never checked
+    assert guards(off) == [] and len(guards(module)) == 1
+    with pytest.raises(ValueError, match="guard mode must be one of"):
+        attach_guard(nn.Identity(), ContractGuard("head", "h", "head", FeatureSpec(1), mode="sometimes"))
+
+
+@pytest.mark.parametrize("lie, problem", [
+    ((2, 3, 4, 6), "got 3 channels 4×6"),      # height only
+    ((2, 3, 5, 5), "got 3 channels 5×5"),      # width only
+    ((2, 4, 5, 6), "got 4 channels 5×6"),      # channels only
+    ((1, 3, 5, 6), "batch of 2 in, batch of 1 out"),
+])
+def test_each_part_of_the_shape_promise_is_checked(lie, problem) -> None:
+    module, _ = _guarded()
+    module.lie_on, module.lie = {1}, lie
+    with pytest.raises(ContractBroken) as error:
+        module(torch.zeros(2, 4, 5, 6))
+    message = str(error.value)
+    assert problem in message
+    assert message.startswith("plugin liar (fusion_block at fusion.levels[0].block) broke its declared output spec "
+                              "at run time:\n- output: ")
+    assert message.endswith("`pyfu check-plugin liar` shows every broken promise")
+
+
+def test_dtype_and_partly_non_finite_outputs_are_refused() -> None:
+    module, _ = _guarded("always")
+
+    class Cast(nn.Module):
+        def forward(self, x):
+            return module(x).double()
+
+    with pytest.raises(ContractBroken, match="dtype float64, expected float32"):
+        attach_guard(Cast(), ContractGuard("fusion_block", "cast", "p", FeatureSpec(3), mode="always"))(
+            torch.zeros(2, 4, 5, 6))
+
+    class OneNan(nn.Module):
+        def forward(self, x):
+            y = torch.zeros(x.shape[0], 3, *x.shape[-2:])
+            y[1, 2, 4, 5] = float("nan")
+            return y
+
+    nan = attach_guard(OneNan(), ContractGuard("fusion_block", "nan", "p", FeatureSpec(3), mode="always"))
+    with pytest.raises(ContractBroken, match="1 of 180 values are not finite"):
+        nan(torch.zeros(2, 4, 5, 6))
+    bad_input = torch.zeros(2, 4, 5, 6)
+    bad_input[0, 0, 0, 0] = float("inf")
+    nan(bad_input)  # a non-finite input promises nothing about finiteness
+
+
+def test_the_reference_grid_is_the_crop_and_named_with_the_input() -> None:
+    module, _ = _guarded(reference=(10, 12))  # strides relative to a 10x12 crop: FeatureSpec(3) is 10x12
+    with pytest.raises(ContractBroken, match=r"for input 10×12 \(input 5×6\), got 3 channels 5×6"):
+        module(torch.zeros(2, 4, 5, 6))
+    ok, _ = _guarded(reference=(5, 6))
+    ok(torch.zeros(2, 4, 5, 6))
+
+
+def test_an_input_written_in_place_is_named_and_inference_mode_is_left_alone() -> None:
+    class InPlace(nn.Module):
+        def forward(self, x, y):
+            y.mul_(2)
+            return torch.zeros(x.shape[0], 3, *x.shape[-2:])
+
+    module = attach_guard(InPlace(), ContractGuard("fusion_block", "inplace", "p", FeatureSpec(3), mode="always"))
+    with pytest.raises(ContractBroken, match="modified its input in place:\n- input tensor 1 was written during forward"):
+        module(torch.zeros(2, 4, 5, 6), torch.ones(2))
+    with torch.inference_mode():
+        module(torch.zeros(2, 4, 5, 6), torch.ones(2))  # no version counters: nothing to compare
+
+
+def test_first_nonfinite_names_the_first_plugin_from_a_finite_input() -> None:
+    class Stage(nn.Module):
+        def __init__(self, poison: bool) -> None:
+            super().__init__()
+            self.poison = poison
+
+        def forward(self, x):
+            return x / 0 if self.poison else x + 1
+
+    first = attach_guard(Stage(False), ContractGuard("fusion_block", "clean", "a", FeatureSpec(4), mode="first"))
+    second = attach_guard(Stage(True), ContractGuard("fusion_block", "divider", "b", FeatureSpec(4), mode="first"))
+    third = attach_guard(Stage(False), ContractGuard("fusion_block", "after", "c", FeatureSpec(4), mode="first"))
+    model = nn.Sequential(first, second, third)
+    x = torch.ones(1, 4, 2, 2)
+    model(torch.full_like(x, float("inf")))  # each guard checks this case once (no finiteness promised)
+    found = first_nonfinite(model, lambda: model(x))
+    assert found is not None and found.startswith("plugin divider (fusion_block at b) gave the first non-finite output")
+    assert "16 of 16 values are NaN or inf" in found
+    assert all(not m._forward_hooks or all(isinstance(h, ContractGuard) for h in m._forward_hooks.values())
+               for m in model)  # its watching hooks are removed again
+    healthy = nn.Sequential(attach_guard(Stage(False), ContractGuard("fusion_block", "ok", "a", FeatureSpec(4))))
+    healthy(x)
+    assert first_nonfinite(healthy, lambda: healthy(x)) is None
