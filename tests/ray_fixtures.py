@@ -2,11 +2,16 @@
 
 ``ray start --head --block`` runs in its own process group; stopping the cluster ends that
 group (the head and the workers it spawned), never other Ray processes on the machine.
+Ray 2.5x+ refuses to start a cluster without an authentication token (token auth is its
+default): the cluster gets a fresh token in its own temporary folder, and ``RAY_AUTH_TOKEN_PATH``
+names it in this process's environment while the cluster runs, so every client started from
+here (``pyfu study --address``) presents it. Nothing is written to ``~/.ray``.
 """
 
 from __future__ import annotations
 
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -31,6 +36,11 @@ def local_ray_cluster(num_cpus: int = 2, timeout_s: float = 120) -> Iterator[str
     """``ray start --head --num-cpus N`` on 127.0.0.1; yields its address; stops it after."""
     port = free_port()
     temp = tempfile.mkdtemp(prefix="ray-", dir="/tmp")  # short: Ray's socket paths are length-limited
+    token = Path(temp) / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    token.chmod(0o600)
+    saved = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)  # the clients started while the cluster runs
     env = dict(os.environ, OMP_NUM_THREADS="1", RAY_USAGE_STATS_ENABLED="0")
     command = [sys.executable, str(RAY), "start", "--head", "--block", f"--num-cpus={num_cpus}", "--num-gpus=0",
                "--node-ip-address=127.0.0.1", f"--port={port}", "--include-dashboard=false", f"--temp-dir={temp}",
@@ -53,6 +63,10 @@ def local_ray_cluster(num_cpus: int = 2, timeout_s: float = 120) -> Iterator[str
         yield address
     finally:
         stop_group(head)
+        if saved is None:
+            os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN_PATH"] = saved
 
 
 def stop_group(process: subprocess.Popen, grace_s: float = 30) -> None:
