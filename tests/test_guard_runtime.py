@@ -49,32 +49,52 @@ LIES = {
 }
 
 
+def _assert_stopped(lie: str, code: int, err: str, run: Path) -> None:
+    assert code == 2, err
+    assert "Traceback" not in err
+    recipe_path, numbers = LIES[lie]
+    assert f"plugin {DIST}:{lie} " in err and recipe_path in err
+    assert numbers in err, err
+    assert not list(run.rglob("checkpoint.pt"))  # nothing trained on the wrong tensors
+
+
 @pytest.mark.parametrize("lie", sorted(LIES))
 def test_pyfu_train_stops_a_lying_plugin_before_any_stage_trains(lie: str, lying_plugins_site: InstalledPackage,
-                                                                 tiny_root: Path, tmp_path: Path) -> None:
+                                                                 tiny_root: Path, tmp_path: Path, capsys) -> None:
+    """``pyfu train`` in this process (the CLI's own ``main``): one row per lie, seconds each; the
+    installed console script runs the same path in the test below."""
+    from pyfu_registry.cli.main import main
+
     path = write_recipe(tmp_path / "liar.yaml", lying_recipe(tiny_root, tmp_path, lie))
-    validated = run_pyfu("recipe", "validate", str(path), packages=(lying_plugins_site,))
-    assert validated.returncode == 0, validated.stderr  # the lie is invisible to the static side
+    with activated(lying_plugins_site):
+        assert main(["recipe", "validate", str(path)]) == 0, capsys.readouterr().err  # invisible to the static side
+        capsys.readouterr()
+        code = main(["train", str(path)])
+    _assert_stopped(lie, code, capsys.readouterr().err, tmp_path / "run")
+
+
+def test_the_installed_pyfu_command_stops_a_lying_plugin(lying_plugins_site: InstalledPackage, tiny_root: Path,
+                                                         tmp_path: Path) -> None:
+    path = write_recipe(tmp_path / "liar.yaml", lying_recipe(tiny_root, tmp_path, "batch_one_block"))
     done = run_pyfu("train", str(path), packages=(lying_plugins_site,))
-    assert done.returncode == 2, done.stdout + done.stderr
-    assert "Traceback" not in done.stderr
-    recipe_path, numbers = LIES[lie]
-    assert f"plugin {DIST}:{lie} " in done.stderr and recipe_path in done.stderr
-    assert numbers in done.stderr, done.stderr
-    assert not list((tmp_path / "run").rglob("checkpoint.pt"))  # nothing trained on the wrong tensors
+    _assert_stopped("batch_one_block", done.returncode, done.stdout + done.stderr, tmp_path / "run")
 
 
 def test_a_loss_gone_nan_names_the_plugin_whose_output_went_non_finite_first(
-        lying_plugins_site: InstalledPackage, tiny_root: Path, tmp_path: Path) -> None:
+        lying_plugins_site: InstalledPackage, tiny_root: Path, tmp_path: Path, capsys) -> None:
+    from pyfu_registry.cli.main import main
+
     # late_nan_block passes the pre-flight (its first forward) and yields NaN from then on
     path = write_recipe(tmp_path / "liar.yaml", lying_recipe(tiny_root, tmp_path, "late_nan_block"))
-    done = run_pyfu("train", str(path), packages=(lying_plugins_site,))
-    assert done.returncode == 2, done.stdout + done.stderr
-    assert "Traceback" not in done.stderr
-    assert "stage 'fusion': loss is nan at iteration " in done.stderr, done.stderr
+    with activated(lying_plugins_site):
+        code = main(["train", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "Traceback" not in err
+    assert "stage 'fusion': loss is nan at iteration " in err, err
     assert (f"plugin {DIST}:late_nan_block (fusion_block at model.fusion.levels[1].block) gave the first non-finite "
-            f"output, from a finite input" in done.stderr), done.stderr
-    assert "lower the learning rate" not in done.stderr
+            f"output, from a finite input" in err), err
+    assert "lower the learning rate" not in err
 
 
 def test_the_guard_also_catches_the_lie_at_the_plugins_first_forward(lying_plugins_site: InstalledPackage,
