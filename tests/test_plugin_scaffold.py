@@ -10,13 +10,14 @@ from pathlib import Path
 import pytest
 
 from pyfu_registry.interfaces import KINDS
-from thirdparty_packages import InstalledPackage, pip_install, run_pyfu, subprocess_env
+from thirdparty_packages import InstalledPackage, activated, pip_install, run_pyfu, subprocess_env
 
 
 def _scaffold(kind: str, name: str, tmp_path: Path) -> tuple[Path, InstalledPackage]:
+    from pyfu_registry.cli.main import main
+
     out = tmp_path / "package"
-    done = run_pyfu("plugins", "new", kind, name, "--out", str(out))
-    assert done.returncode == 0, done.stdout + done.stderr
+    assert main(["plugins", "new", kind, name, "--out", str(out)]) == 0  # the CLI's main, in this process
     assert {str(p.relative_to(out)) for p in out.rglob("*") if p.is_file()} == {
         "pyproject.toml", "README.md", f"pyfu_{name}/__init__.py", f"pyfu_{name}/{name}.py", f"tests/test_{name}.py"}
     site = pip_install(out, tmp_path / "install")
@@ -25,18 +26,27 @@ def _scaffold(kind: str, name: str, tmp_path: Path) -> tuple[Path, InstalledPack
 
 
 @pytest.mark.parametrize("kind", KINDS)
-def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path) -> None:
+def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path, capsys) -> None:
+    """Installed for real with pip; ``pyfu check-plugin`` through the CLI's main in this process
+    (the installed console script runs on the fusion block's skeleton below)."""
+    from pyfu_registry.cli.main import main
+
     name = f"my_{kind}"
     _, package = _scaffold(kind, name, tmp_path)
+    capsys.readouterr()
     # export is left out here (seconds per kind); the skeleton's own test below runs it
-    done = run_pyfu("check-plugin", f"{package.distribution}:{name}", "--skip", "export", packages=(package,))
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "FAIL" not in done.stdout and f"{package.distribution}:{name}: " in done.stdout
-    assert done.stdout.startswith(f"{kind} {package.distribution}:{name} 0.1.0 (pyfu_{name}.{name})"), done.stdout
+    with activated(package):
+        code = main(["check-plugin", f"{package.distribution}:{name}", "--skip", "export"])
+    out, err = capsys.readouterr()
+    assert code == 0, out + err
+    assert "FAIL" not in out and f"{package.distribution}:{name}: " in out
+    assert out.startswith(f"{kind} {package.distribution}:{name} 0.1.0 (pyfu_{name}.{name})"), out
 
 
 def test_the_skeletons_own_test_runs_the_conformance_suite(tmp_path: Path) -> None:
     out, package = _scaffold("fusion_block", "gated_sum", tmp_path)
+    checked = run_pyfu("check-plugin", f"{package.distribution}:gated_sum", "--skip", "export", packages=(package,))
+    assert checked.returncode == 0 and "FAIL" not in checked.stdout, checked.stdout + checked.stderr
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(out / "tests")]
     # run outside the source tree, so the installed copy (not ./pyfu_gated_sum) is imported
     done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=tmp_path,
@@ -45,25 +55,29 @@ def test_the_skeletons_own_test_runs_the_conformance_suite(tmp_path: Path) -> No
     # the test really checks: a plugin that shrinks its grid makes it fail
     plugin = package.site / "pyfu_gated_sum" / "gated_sum.py"
     plugin.write_text(plugin.read_text().replace("padding=params.kernel // 2", "padding=0"))
-    failed = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                            env=subprocess_env(package))
+    failed = subprocess.run([*command, "--pyfu-conformance-skip=export"], capture_output=True, text=True, timeout=300,
+                            cwd=tmp_path, env=subprocess_env(package))
     assert failed.returncode == 1 and "output_shapes" in failed.stdout, failed.stdout + failed.stderr
 
 
-def test_an_existing_non_empty_out_is_refused(tmp_path: Path) -> None:
+def test_an_existing_non_empty_out_is_refused(tmp_path: Path, capsys) -> None:
     out = tmp_path / "taken"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     done = run_pyfu("plugins", "new", "head", "my_head", "--out", str(out))
     assert done.returncode == 2 and str(out) in done.stderr and "Traceback" not in done.stderr
     assert [p.name for p in out.iterdir()] == ["keep.txt"] and (out / "keep.txt").read_text() == "mine"
-    bad = run_pyfu("plugins", "new", "head", "My-Head", "--out", str(tmp_path / "x"))
-    assert bad.returncode == 2 and "'My-Head'" in bad.stderr and not (tmp_path / "x").exists()
+    from pyfu_registry.cli.main import main
+
+    capsys.readouterr()
+    assert main(["plugins", "new", "head", "My-Head", "--out", str(tmp_path / "x")]) == 2
+    assert "'My-Head'" in capsys.readouterr().err and not (tmp_path / "x").exists()
 
 
 def test_an_empty_out_is_filled(tmp_path: Path) -> None:
     out = tmp_path / "empty"
     out.mkdir()
-    done = run_pyfu("plugins", "new", "lidar_backbone", "ring_net", "--out", str(out))
-    assert done.returncode == 0, done.stderr
+    from pyfu_registry.cli.main import main
+
+    assert main(["plugins", "new", "lidar_backbone", "ring_net", "--out", str(out)]) == 0
     assert 'ring_net = "pyfu_ring_net.ring_net:RingNet"' in (out / "pyproject.toml").read_text()
