@@ -20,6 +20,14 @@ def pytest_configure(config: pytest.Config) -> None:
     os.environ.setdefault("PYFU_CACHE_DIR", tempfile.mkdtemp(prefix="pyfu-test-cache-"))
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """An exhaustive test is a slow one too, so the quick tier ``-m "not slow"`` (whose ``-m``
+    replaces the default ``not exhaustive``) leaves it out as well."""
+    for item in items:
+        if item.get_closest_marker("exhaustive") and not item.get_closest_marker("slow"):
+            item.add_marker(pytest.mark.slow)
+
+
 @pytest.fixture
 def write_recipe(tmp_path: Path):
     """Write a recipe mapping (extending the CPU demo unless told otherwise) and return its path."""

@@ -455,6 +455,7 @@ def test_pytest_conformance_on_the_installed_distribution(example_plugins_site: 
     result.assert_outcomes(passed=37)  # tiny_lidar 13 checks, tiny_fusion 12, tiny_head 12
 
 
+@pytest.mark.slow
 def test_pytest_conformance_reports_broken_entry_points(example_plugins_site: InstalledPackage,
                                                         conflicting_plugins_site: InstalledPackage,
                                                         pytester: pytest.Pytester,

@@ -59,6 +59,7 @@ def demo_export(tmp_path_factory):
     return export_onnx(_recipe("demo_cpu.yaml"), out), out
 
 
+@pytest.mark.slow
 def test_demo_export_runs_at_another_batch_and_matches_torch(demo_export) -> None:
     report, out = demo_export
     assert report.max_abs_diff <= 1e-4 and report.opset >= 18 and report.weights == "random"
@@ -93,6 +94,7 @@ def test_every_demo_recipe_exports(name: str, tmp_path) -> None:
     assert (tmp_path / "model.onnx").is_file() and not list(tmp_path.glob(".*tmp"))
 
 
+@pytest.mark.slow
 def test_cli_no_camera_json(tmp_path, capsys) -> None:
     out = tmp_path / "lidar.onnx"
     code = main(["export", str(REPO / "recipes" / "demo_cpu.yaml"), *_set(TOY), "--no-camera", "--out", str(out),
@@ -108,6 +110,7 @@ def test_cli_no_camera_json(tmp_path, capsys) -> None:
     assert "pyfu export: [" not in captured.err  # progress lines only when stderr is a terminal
 
 
+@pytest.mark.slow
 def test_checkpoints_load_as_eval_loads_them(trained_run, tmp_path, capsys) -> None:  # noqa: F811
     recipe, _, results = trained_run
     lidar_ckpt = str(results[0].checkpoint)
@@ -154,6 +157,7 @@ class _Module:
         return [CummaxRangeView]
 
 
+@pytest.mark.slow
 def test_an_unexportable_plugin_is_named_with_its_operation(tmp_path) -> None:
     registry = Registry.discover()
     registry.register_module(_Module, Source("test = test", "test-dist", "1.0"))

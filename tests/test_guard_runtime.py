@@ -80,6 +80,7 @@ def test_the_installed_pyfu_command_stops_a_lying_plugin(lying_plugins_site: Ins
     _assert_stopped("batch_one_block", done.returncode, done.stdout + done.stderr, tmp_path / "run")
 
 
+@pytest.mark.slow
 def test_a_loss_gone_nan_names_the_plugin_whose_output_went_non_finite_first(
         lying_plugins_site: InstalledPackage, tiny_root: Path, tmp_path: Path, capsys) -> None:
     from pyfu_registry.cli.main import main

@@ -105,6 +105,7 @@ def test_sigterm_removes_the_temporary_file(tmp_path):
     assert not tmp.exists() and not (tmp_path / "out.onnx").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_during_pyfu_export_leaves_no_hidden_file(trained_run, tmp_path):
     pytest.importorskip("onnxruntime")
     recipe, out, _ = trained_run

@@ -73,6 +73,7 @@ def test_waiting_gives_up_after_its_timeout(tmp_path):
         proc.wait()
 
 
+@pytest.mark.slow
 def test_two_pyfu_train_into_one_folder_the_second_refused(tiny_root, tmp_path):
     out = tmp_path / "run"
     stages = [{"name": "lidar", "iterations": 40, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}}]
@@ -106,6 +107,7 @@ print([r.reused for r in train(recipe, stage_store=Path({store!r}))], flush=True
 """
 
 
+@pytest.mark.slow
 def test_a_stage_another_process_trains_in_the_store_is_waited_for_then_reused(tiny_root, tmp_path):
     store = tmp_path / "store"
     stages = [{"name": "lidar", "iterations": 30, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}}]

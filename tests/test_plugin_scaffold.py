@@ -43,6 +43,7 @@ def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path
     assert out.startswith(f"{kind} {package.distribution}:{name} 0.1.0 (pyfu_{name}.{name})"), out
 
 
+@pytest.mark.slow
 def test_the_skeletons_own_test_runs_the_conformance_suite(tmp_path: Path) -> None:
     out, package = _scaffold("fusion_block", "gated_sum", tmp_path)
     checked = run_pyfu("check-plugin", f"{package.distribution}:gated_sum", "--skip", "export", packages=(package,))

@@ -78,6 +78,7 @@ def test_a_default_that_breaks_its_bound_is_a_broken_plugin(lying_plugins: Insta
     assert registry.find("fixed_pool_lidar")  # the rest of the distribution loads
 
 
+@pytest.mark.slow
 def test_doctor_and_recipe_validate_say_why(lying_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
     doctor = pyfu_cli("plugins", "doctor", packages=(lying_plugins_site,))
     assert doctor.returncode == 1

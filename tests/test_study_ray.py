@@ -148,6 +148,7 @@ def test_without_ray_the_ray_executor_is_bad_input_with_the_install_line(study_f
     assert 'pip install -e ".[ray]"' in err and not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_ray_options_need_the_ray_executor_and_an_absolute_store(study_files, tmp_path):
     err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--address", "auto", cwd=tmp_path)
     assert "--address apply to --executor ray only" in err

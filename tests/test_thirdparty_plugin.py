@@ -77,6 +77,7 @@ def test_used_from_the_guide_recipe(example_plugins: InstalledPackage) -> None:
     assert tuple(out.lidar_logits.shape) == (1, recipe.model.num_classes, height, width)
 
 
+@pytest.mark.slow
 def test_pyfu_plugins_list_shows_it(example_plugins_site: InstalledPackage, pyfu_cli: PyfuCli) -> None:
     done = pyfu_cli("plugins", "list", "--json", packages=(example_plugins_site,))
     assert done.returncode == 0, done.stderr

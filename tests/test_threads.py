@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from pyfu_registry import threads
 
 REPO = Path(__file__).resolve().parent.parent
@@ -65,6 +67,7 @@ def test_default_threads_follow_affinity_and_share_among_local_ranks():
     assert threads.default_threads({"LOCAL_WORLD_SIZE": "x"}) == cpus
 
 
+@pytest.mark.slow
 def test_the_choice_is_applied_and_printed_once():
     code = ("import torch\nfrom pyfu_registry.threads import apply_thread_default as a\n"
             "print(a(None), torch.get_num_threads())\nprint(a(1), torch.get_num_threads())\n")

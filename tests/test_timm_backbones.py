@@ -97,6 +97,7 @@ def test_local_weights_load_into_the_encoder_with_the_stem_adapted(tmp_path) -> 
         info.plugin.build(params.model_copy(update={"weights": str(tmp_path / "other.pth")}), BackboneInput(5, 4))
 
 
+@pytest.mark.slow
 def test_listing_plugins_does_not_import_timm() -> None:
     code = ("import sys; from pyfu_registry.cli.main import main; main(['plugins', 'list']); "
             "main(['plugins', 'show', 'timm_rv']); print('timm' in sys.modules)")
@@ -104,6 +105,7 @@ def test_listing_plugins_does_not_import_timm() -> None:
     assert "timm_camera" in out and "timm_rv" in out and out.strip().splitlines()[-1] == "False"
 
 
+@pytest.mark.slow
 def test_a_second_validation_reads_the_spec_from_the_disk_cache_without_timm(tmp_path) -> None:
     """The timm taps are derived once per machine (timm import + meta build) and cached on disk."""
     code = ("import sys; from pyfu_registry import load_recipe, validate_recipe; "

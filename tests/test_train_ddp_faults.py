@@ -57,6 +57,7 @@ def _training_started(out: Path) -> bool:
     return log.is_file() and '"event": "train"' in log.read_text()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fault", [signal.SIGSTOP, signal.SIGKILL])
 def test_a_stopped_or_killed_rank_ends_the_run_with_our_message(tiny_root, tmp_path, fault):
     out = tmp_path / "ddp"
@@ -95,6 +96,7 @@ def test_a_stopped_or_killed_rank_ends_the_run_with_our_message(tiny_root, tmp_p
     assert waited < 120  # bounded: not torch's 30 minutes
 
 
+@pytest.mark.slow
 def test_data_synth_workers_die_with_it(tmp_path):
     out = tmp_path / "synth"
     proc = subprocess.Popen([sys.executable, "-m", "pyfu_registry.cli.main", "data", "synth", "--out", str(out),

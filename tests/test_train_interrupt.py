@@ -70,9 +70,10 @@ def _wait_for_iteration(process: subprocess.Popen, metrics: Path, iteration: int
     pytest.fail(f"iteration {iteration} not reached in {timeout} s")
 
 
-@pytest.mark.parametrize("signals, moment", [((signal.SIGINT,), MOMENTS[0]), ((signal.SIGTERM,), MOMENTS[1]),
-                                             ((signal.SIGINT, signal.SIGINT), MOMENTS[2])],
-                         ids=["sigint", "sigterm", "sigint-twice"])
+@pytest.mark.parametrize("signals, moment", [
+    pytest.param((signal.SIGINT,), MOMENTS[0], id="sigint", marks=pytest.mark.slow),
+    pytest.param((signal.SIGTERM,), MOMENTS[1], id="sigterm"),  # the quick tier's interrupt
+    pytest.param((signal.SIGINT, signal.SIGINT), MOMENTS[2], id="sigint-twice", marks=pytest.mark.slow)])
 def test_interrupt_then_resume_is_bit_identical(tiny_root, tmp_path, reference, signals, moment):
     out = tmp_path / "run"
     recipe_path = write_recipe(tmp_path / "recipe.yaml", tiny_recipe_data(tiny_root, out, STAGES))

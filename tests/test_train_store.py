@@ -15,6 +15,7 @@ STAGES = [{"name": "lidar", "iterations": 2, "batch_size": 2, "optimizer": {"nam
           {"name": "camera", "iterations": 1, "batch_size": 2, "optimizer": {"name": "adam", "lr": 0.002}}]
 
 
+@pytest.mark.slow
 def test_store_reuses_finished_stages_and_retrains_changed_ones(tiny_root, tmp_path):
     store = tmp_path / "store"
     first = train(tiny_recipe(tiny_root, tmp_path / "a", STAGES), stage_store=store)
