@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up (or reuse) .venv with the test and export extras (pytest, pytest-xdist, mutmut; onnx,
 # onnxscript and onnxruntime, which the export tests run), then run the whole test suite on one
-# pytest worker per CPU this process may use (at most 4), each test file on one worker.
+# pytest worker per CPU this process may use (at most 4), each test file on one worker, the files
+# in collection order (tests/conftest.py puts the longest first).
 # Arguments go to pytest: `bash scripts/test.sh -m "not slow"` is the quick tier, `-n 0` one process.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,4 +10,4 @@ bash scripts/setup.sh test export
 workers=$(.venv/bin/python -c 'import os; print(max(1, min(4, len(os.sched_getaffinity(0)))))')
 # One torch thread per worker: the workers already fill the cores (more threads would only wait).
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile "$@"
+exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile --no-loadscope-reorder "$@"

@@ -17,15 +17,36 @@ def pytest_configure(config: pytest.Config) -> None:
     import os
     import tempfile
 
-    os.environ.setdefault("PYFU_CACHE_DIR", tempfile.mkdtemp(prefix="pyfu-test-cache-"))
+    if "PYFU_CACHE_DIR" not in os.environ:
+        os.environ["PYFU_CACHE_DIR"] = config._pyfu_cache_dir = tempfile.mkdtemp(prefix="pyfu-test-cache-")
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    """The spec cache this run made goes with it."""
+    import shutil
+
+    if getattr(config, "_pyfu_cache_dir", None):
+        shutil.rmtree(config._pyfu_cache_dir, ignore_errors=True)
+
+
+#: The test files that take longest (measured: ``bash scripts/test.sh --durations=0``), longest first.
+#: They are collected first, and scripts/test.sh keeps pytest-xdist to that order (one file per
+#: worker, ``--no-loadscope-reorder``), so the long files start first and the short ones fill the
+#: other workers meanwhile, instead of a long file starting last.
+LONGEST_FILES = ("test_study_ray.py", "test_train_ddp.py", "test_export_onnx.py", "test_train_demo.py",
+                 "test_train_ddp_faults.py", "test_plugin_scaffold.py", "test_train_store.py", "test_locks.py",
+                 "test_train_interrupt.py", "test_promises.py", "test_timm_backbones.py", "test_study_run.py",
+                 "test_cli_errors.py", "test_threads.py")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """An exhaustive test is a slow one too, so the quick tier ``-m "not slow"`` (whose ``-m``
-    replaces the default ``not exhaustive``) leaves it out as well."""
+    replaces the default ``not exhaustive``) leaves it out as well; the longest files go first."""
     for item in items:
         if item.get_closest_marker("exhaustive") and not item.get_closest_marker("slow"):
             item.add_marker(pytest.mark.slow)
+    rank = {name: i for i, name in enumerate(LONGEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its order
 
 
 @pytest.fixture

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import shutil
 import signal
 import socket
 import subprocess
@@ -63,13 +64,14 @@ def local_ray_cluster(num_cpus: int = 2, timeout_s: float = 120) -> Iterator[str
         yield address
     finally:
         stop_group(head)
+        shutil.rmtree(temp, ignore_errors=True)
         if saved is None:
             os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
         else:
             os.environ["RAY_AUTH_TOKEN_PATH"] = saved
 
 
-def stop_group(process: subprocess.Popen, grace_s: float = 30) -> None:
+def stop_group(process: subprocess.Popen, grace_s: float = 5) -> None:
     """End ``process`` and its process group: SIGTERM, then SIGKILL after ``grace_s``."""
     try:
         os.killpg(process.pid, signal.SIGTERM)

@@ -78,8 +78,9 @@ def test_demo_export_runs_at_another_batch_and_matches_torch(demo_export) -> Non
 
 
 EXPORT_ALL = os.environ.get("PYFU_EXPORT_ALL") == "1"
-#: Recipes exported in the default run (demo_cpu by the fixture above).
-DEFAULT_EXPORTS = {"demo_lidar_only.yaml"}
+#: Recipes exported in the default run besides demo_cpu (the fixture above): none, since
+#: demo_lidar_only's network is demo_cpu's lidar backbone, which test_cli_no_camera_json exports.
+DEFAULT_EXPORTS: set[str] = set()
 
 
 @pytest.mark.parametrize("name", [

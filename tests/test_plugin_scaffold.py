@@ -28,7 +28,7 @@ def _scaffold(kind: str, name: str, tmp_path: Path) -> tuple[Path, InstalledPack
 @pytest.mark.parametrize("kind", KINDS)
 def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path, capsys) -> None:
     """Installed for real with pip; ``pyfu check-plugin`` through the CLI's main in this process
-    (the installed console script runs on the fusion block's skeleton below)."""
+    (the installed console script: tests/test_cli_errors.py and the guard's installed-command test)."""
     from pyfu_registry.cli.main import main
 
     name = f"my_{kind}"
@@ -46,8 +46,6 @@ def test_the_skeleton_installs_and_passes_check_plugin(kind: str, tmp_path: Path
 @pytest.mark.slow
 def test_the_skeletons_own_test_runs_the_conformance_suite(tmp_path: Path) -> None:
     out, package = _scaffold("fusion_block", "gated_sum", tmp_path)
-    checked = run_pyfu("check-plugin", f"{package.distribution}:gated_sum", "--skip", "export", packages=(package,))
-    assert checked.returncode == 0 and "FAIL" not in checked.stdout, checked.stdout + checked.stderr
     command = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(out / "tests")]
     # run outside the source tree, so the installed copy (not ./pyfu_gated_sum) is imported
     done = subprocess.run(command, capture_output=True, text=True, timeout=300, cwd=tmp_path,

@@ -89,25 +89,10 @@ def cluster():
 
 
 @pytest.mark.slow
-def test_ray_gives_the_local_numbers_run_for_run(study_files, local_metrics, cluster, tmp_path):
-    out = tmp_path / "out"
-    done = subprocess.run([*PYFU, "study", str(study_files), "--out", str(out), "--set", "train.threads=1",
-                           "--executor", "ray", "--address", cluster], env=_env(), capture_output=True, text=True,
-                          timeout=900)
-    assert done.returncode == 0, done.stderr[-4000:]
-    assert _metrics(out) == local_metrics
-    log = done.stderr
-    assert "cluster at " + cluster in log
-    for label in ("LF seed 0", "PyFu seed 1"):  # one line as each task starts and as it ends, with worker and time
-        assert re.search(rf"start stage fusion \w+ \({label}\) on [^ ]+:\d+ \(attempt 1\)", log), log[-3000:]
-        assert re.search(rf"done stage fusion \w+ \({label}\) on [^ ]+:\d+ in [\d.]+ s", log), log[-3000:]
-    assert len(re.findall(r"done stage lidar", log)) == 2  # once per seed, shared by both rows
-    assert "4/4" in log  # the study's own bar
-
-
-@pytest.mark.slow
-def test_a_killed_worker_is_retried_from_the_store_with_the_same_numbers(study_files, local_metrics, cluster,
-                                                                         tmp_path):
+def test_ray_gives_the_local_numbers_run_for_run_with_a_worker_killed(study_files, local_metrics, cluster, tmp_path):
+    """Through --address: the local executor's study.json metrics run for run, even with the Ray worker of one
+    fusion stage killed mid-run (retried from its store checkpoint, the retried run named); a line as each task
+    starts and ends, shared stages once, the study's own bar."""
     out = tmp_path / "out"
     command = [*PYFU, "study", str(study_files), "--out", str(out), "--set", "train.threads=1", "--executor", "ray",
                "--address", cluster, "--retries", "2"]
@@ -131,36 +116,45 @@ def test_a_killed_worker_is_retried_from_the_store_with_the_same_numbers(study_f
         log[-3000:]
     assert re.search(r"start stage fusion \w+ \(PyFu seed 0\) on [^ ]+ \(attempt 2\)", log), log[-3000:]
     assert _metrics(out) == local_metrics
+    assert "cluster at " + cluster in log
+    for label in ("LF seed 0", "PyFu seed 0", "PyFu seed 1"):  # a line as each task starts and ends: worker, time
+        assert re.search(rf"start stage fusion \w+ \({label}\) on [^ ]+:\d+ \(attempt 1\)", log), log[-3000:]
+        assert re.search(rf"done stage fusion \w+ \({label}\) on [^ ]+:\d+ in [\d.]+ s", log), log[-3000:]
+    assert len(re.findall(r"done stage lidar", log)) == 2  # once per seed, shared by both rows
+    assert "4/4" in log  # the study's own bar
 
 
-def _exit_2(*args: str, cwd: Path, python_prefix: str = "") -> str:
-    code = f"{python_prefix}import sys; from pyfu_registry.cli.main import main; sys.exit(main(sys.argv[1:]))"
-    done = subprocess.run([sys.executable, "-c", code, *args], env=_env(), capture_output=True, text=True,
-                          timeout=120, cwd=cwd)
-    assert done.returncode == 2 and "Traceback" not in done.stderr, done.stderr
-    return done.stderr
+def _exit_2(*args: str, capsys) -> str:
+    """``pyfu ARGS`` through the CLI's main in this process: exit 2 and no traceback; its stderr."""
+    from pyfu_registry.cli.main import main
+
+    capsys.readouterr()
+    code = main(list(args))
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err, err
+    return err
 
 
-def test_without_ray_the_ray_executor_is_bad_input_with_the_install_line(study_files, tmp_path):
-    hide_ray = "import sys; sys.modules['ray'] = None; "  # import ray fails as if it were not installed
-    err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--executor", "ray", cwd=tmp_path,
-                  python_prefix=hide_ray)
+def test_without_ray_the_ray_executor_is_bad_input_with_the_install_line(study_files, tmp_path, capsys,
+                                                                         monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray fails as if it were not installed
+    err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--executor", "ray", capsys=capsys)
     assert 'pip install -e ".[ray]"' in err and not (tmp_path / "out").exists()
 
 
-@pytest.mark.slow
-def test_ray_options_need_the_ray_executor_and_an_absolute_store(study_files, tmp_path):
-    err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--address", "auto", cwd=tmp_path)
+def test_ray_options_need_the_ray_executor_and_an_absolute_store(study_files, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--address", "auto", capsys=capsys)
     assert "--address apply to --executor ray only" in err
     pytest.importorskip("ray", reason='needs the ray extra: pip install -e ".[ray]"')
     err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out"), "--executor", "ray",
-                  "--store", "relative/stages", cwd=tmp_path)
+                  "--store", "relative/stages", capsys=capsys)
     assert "absolute" in err and "relative/stages" in err and not (tmp_path / "relative").exists()
     from ray_fixtures import free_port
 
     nobody = f"127.0.0.1:{free_port()}"  # nothing listens there: refused at once, not Ray's minutes of retries
     err = _exit_2("study", str(study_files), "--out", str(tmp_path / "out2"), "--executor", "ray", "--address", nobody,
-                  cwd=tmp_path)
+                  capsys=capsys)
     assert f"cannot reach the Ray cluster at {nobody}" in err
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -20,7 +21,10 @@ from data_fixtures import tiny_root, tiny_synth_config, write_tiny  # noqa: F401
 
 
 def _files(root):
-    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    """Every file's bytes; of data_digest.json only the content digest (its listing digest holds mtimes)."""
+    files = {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    files[Path("data_digest.json")] = json.loads(files[Path("data_digest.json")])["content"].encode()
+    return files
 
 
 def test_layout(tiny_root):

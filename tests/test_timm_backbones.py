@@ -123,9 +123,7 @@ def test_a_second_validation_reads_the_spec_from_the_disk_cache_without_timm(tmp
     cache = tmp_path / "cache" / "timm_specs.json"
     entries = json.loads(cache.read_text())
     assert len(entries) == 2 and all(json.loads(k)["timm"] == timm.__version__ for k in entries)
-    cache.write_text("{not json")  # a damaged cache is an empty one, rewritten
-    third = validate()
-    assert third == first and len(json.loads(cache.read_text())) == 2
+    # a damaged cache file: tests/test_spec_cache.py::test_off_switch_and_damaged_files
 
 
 def test_demo_timm_recipe_trains_a_few_iterations(tiny_root, tmp_path) -> None:  # noqa: F811

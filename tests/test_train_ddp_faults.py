@@ -1,13 +1,15 @@
-"""A rank of a real two-process torchrun (gloo on CPU) killed or stopped: the other rank exits in
-bounded time (train.collective_timeout_min) with our message naming it and the stage, no traceback
-of ours; and ``data synth``'s worker processes die with it."""
+"""A rank of a real two-process torchrun (gloo on CPU) stopped: the other rank exits in bounded
+time (train.collective_timeout_min) with our message naming it and the stage, no traceback of ours
+(a killed rank: the two-node test of test_train_ddp.py); ``data synth``'s workers die with it."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -58,16 +60,18 @@ def _training_started(out: Path) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fault", [signal.SIGSTOP, signal.SIGKILL])
+@pytest.mark.parametrize("fault", [signal.SIGSTOP])  # a killed rank: tests/test_train_ddp.py (two nodes)
 def test_a_stopped_or_killed_rank_ends_the_run_with_our_message(tiny_root, tmp_path, fault):
     out = tmp_path / "ddp"
     stages = [{"name": "lidar", "iterations": 2000, "batch_size": 1, "optimizer": {"name": "sgd", "lr": 0.01},
                "checkpoint_every": 100000, "val_every": 100000}]
     recipe = write_recipe(tmp_path / "ddp.yaml", tiny_recipe_data(tiny_root, out, stages, collective_timeout_min=0.15))
     proc = subprocess.Popen([*TORCHRUN, "--standalone", "--nproc_per_node=2", "-m", "pyfu_registry.cli", "train",
-                             str(recipe)], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             str(recipe)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
-    victim = None
+    watchdog = threading.Timer(300, os.killpg, (proc.pid, signal.SIGKILL))  # never hangs the suite
+    watchdog.start()
+    victim, waited, lines = None, None, []
     try:
         deadline = time.monotonic() + 240
         while not _training_started(out):
@@ -78,9 +82,15 @@ def test_a_stopped_or_killed_rank_ends_the_run_with_our_message(tiny_root, tmp_p
         assert victim is not None
         os.kill(victim, fault)
         t0 = time.monotonic()
-        _, err = proc.communicate(timeout=180)
-        waited = time.monotonic() - t0
+        for line in proc.stderr:
+            lines.append(line)
+            if waited is None and "lost contact with the other ranks" in line:
+                waited = time.monotonic() - t0
+                with contextlib.suppress(ProcessLookupError):  # a stopped rank would keep torchrun waiting
+                    os.kill(victim, signal.SIGKILL)
+        proc.wait(timeout=120)
     finally:
+        watchdog.cancel()
         if victim is not None:
             for sig in (signal.SIGCONT, signal.SIGKILL):
                 try:
@@ -90,10 +100,11 @@ def test_a_stopped_or_killed_rank_ends_the_run_with_our_message(tiny_root, tmp_p
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+    err = "".join(lines)
     assert proc.returncode != 0
     assert "pyfu: error: rank 0 of 2: stage 'lidar': lost contact with the other ranks" in err, err[-3000:]
     assert "train.collective_timeout_min = 0.15 min" in err
-    assert waited < 120  # bounded: not torch's 30 minutes
+    assert waited is not None and waited < 120  # bounded: not torch's 30 minutes
 
 
 @pytest.mark.slow
