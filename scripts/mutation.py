@@ -146,11 +146,14 @@ TARGETS: dict[str, Target] = {
     "conformance_report": Target("pyfu_registry/conformance/report.py", ("tests/test_conformance.py",)),
     "conformance_select": Target("pyfu_registry/conformance/select.py", ("tests/test_conformance.py",)),
     "fingerprint": Target("pyfu_registry/train/fingerprint.py",
-                          ("tests/test_train_fingerprint.py", "tests/test_unit_resume.py")),
+                          ("tests/test_train_fingerprint.py", "tests/test_unit_resume.py",
+                           "tests/test_checkpoint_integrity.py::test_*recipe*")),
     "schedule": Target("pyfu_registry/train/schedule.py",
                        ("tests/test_unit_training_parts.py::test_poly_*", "tests/test_train_resume.py::test_poly_schedule_per_iteration")),
     "losses": Target("pyfu_registry/train/losses.py",
                      ("tests/test_unit_training_parts.py::test_label_*", "tests/test_unit_training_parts.py::test_weighted_*",
+                      "tests/test_unit_training_parts.py::test_the_class_weight_*",
+                      "tests/test_unit_training_parts.py::test_the_loss_*",
                       "tests/test_train_resume.py::test_class_weights_log_frequency_and_cache",
                       "tests/test_train_resume.py::test_weighted_cross_entropy_ignores_class_zero",
                       "tests/test_data_digest.py::test_an_edited_class_weight_cache_is_counted_again")),
@@ -265,7 +268,7 @@ def write_config(work: Path, target: Target, debug: bool) -> None:
     top = target.package_source.split("/")[0]
     if top != target.source.split("/")[0]:  # e.g. plugins/ imported as pyfu_plugins: mutate it under that name
         shutil.copytree(work / target.source.split("/")[0], work / top, dirs_exist_ok=True)
-    copied = [d for d in ("pyfu_registry", "pyfu_plugins", "recipes", "plugins") if d != top and (work / d).exists()]
+    copied = [d for d in ("pyfu_registry", "pyfu_plugins", "recipes", "studies", "plugins") if d != top and (work / d).exists()]
     lines = ["[mutmut]", f"source_paths = {top}", f"only_mutate = {target.package_source}",
              "also_copy =", *[f"    {d}" for d in copied],
              "pytest_add_cli_args_test_selection ="]

@@ -125,3 +125,30 @@ def test_every_recipe_value_that_decides_a_stage_is_in_its_fingerprint(tmp_path,
         other = _recipe(tmp_path, overrides=["train.stages[2].camera_lr=0.5", "train.sync_batchnorm=true",
                                              f"{path}={value}"])
         assert stage_fingerprint(other, stage, {}, device_type="cpu").digest != base, path
+
+
+def test_geometry_changes_by_hand():
+    """What eval / predict / export compare with a checkpoint's recorded recipe: per stage, the model
+    parts its fingerprint covers and the data geometry; start-weight paths and free keys left out."""
+    from pyfu_registry import load_recipe
+    from pyfu_registry.train.fingerprint import ABSENT, geometry_changes, model_geometry
+
+    demo = Path(__file__).resolve().parent.parent / "recipes" / "demo_cpu.yaml"
+    recorded = load_recipe(demo).model_dump(mode="json")
+    assert geometry_changes(recorded, load_recipe(demo), "fusion") == []
+    taller = load_recipe(demo, ["data.range_image.height=64"])
+    assert geometry_changes(recorded, taller, "lidar") == [("data.range_image.height", 32, 64)]
+    wider = load_recipe(demo, ["model.fusion.channels=24"])
+    assert geometry_changes(recorded, wider, "lidar") == geometry_changes(recorded, wider, "camera") == []
+    [(path, old, new)] = geometry_changes(recorded, wider, "fusion")
+    assert path == "model.fusion.channels" and new == 24 and old != 24
+    ignored = load_recipe(demo, ["model.guard=always", "model.lidar_backbone.checkpoint=/elsewhere.pt"])
+    assert geometry_changes(recorded, ignored, "fusion") == []
+    lidar = model_geometry(recorded, "lidar")
+    assert "model.num_classes" in lidar and "data.overlap.top" in lidar and "data.camera_image.height" in lidar
+    assert not any(p.startswith(("model.camera_backbone", "model.fusion")) for p in lidar)
+    assert any(p.startswith("model.camera_backbone") for p in model_geometry(recorded, "camera"))
+    without_camera = {**recorded, "data": {k: v for k, v in recorded["data"].items() if k != "camera_image"}}
+    changes = geometry_changes(without_camera, load_recipe(demo), "lidar")
+    assert ("data.camera_image.height", ABSENT, 96) in changes and ("data.camera_image.width", ABSENT, 320) in changes
+    assert model_geometry({}, "fusion") == {"data.range_image": None, "data.camera_image": None, "data.overlap": None}

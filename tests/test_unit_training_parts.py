@@ -174,3 +174,69 @@ def test_a_lidar_only_recipe_has_no_camera_or_fusion_stage() -> None:
         build_stage(_stage_config("camera"), lidar_only)
     with pytest.raises(PyfuError, match="stage 'fusion' needs a camera backbone and a fusion network"):
         build_stage(_stage_config("fusion"), lidar_only)
+
+
+def _recount(cache: Path, key: str, fingerprint: dict, labels: list[torch.Tensor], num_classes: int = 3):
+    """Class weights through the cache; whether the labels had to be counted (the iterable consumed)."""
+    from pyfu_registry.train.losses import cached_class_weights
+
+    counted = []
+
+    def feed():
+        counted.append(True)
+        yield from labels
+
+    return cached_class_weights(cache, key, fingerprint, feed(), num_classes), bool(counted)
+
+
+def test_the_class_weight_cache_records_a_digest_of_what_it_holds(tmp_path, capsys) -> None:
+    import hashlib
+
+    cache, labels = tmp_path / "class_weights.json", [torch.tensor([1, 1, 1, 2, 0])]
+    first, counted = _recount(cache, "lidar", {"data": "a"}, labels)
+    assert counted and first == log_frequency_weights([1, 3, 1])
+    entry = json.loads(cache.read_text())["lidar"]
+    assert entry["counts"] == [1, 3, 1] and entry["fingerprint"] == {"data": "a"}
+    text = json.dumps([entry["fingerprint"], entry["counts"], entry["weights"]], sort_keys=True)
+    assert entry["digest"] == "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:20]  # the documented form
+    assert _recount(cache, "lidar", {"data": "a"}, labels) == (first, False)  # a hit counts nothing
+
+    def edited(change) -> bool:
+        entries = json.loads(cache.read_text())
+        entries["lidar"] = {**entries["lidar"], **change}
+        cache.write_text(json.dumps(entries))
+        capsys.readouterr()
+        _, counted = _recount(cache, "lidar", {"data": "b"} if "fingerprint" in change else {"data": "a"}, labels)
+        return counted and "counting them again" in capsys.readouterr().err
+
+    assert edited({"fingerprint": {"data": "b"}})  # relabelled for other data: only the digest tells
+    _recount(cache, "lidar", {"data": "a"}, labels)
+    assert edited({"counts": [1, 30, 1], "weights": log_frequency_weights([1, 30, 1])})  # consistent, but edited
+    _recount(cache, "lidar", {"data": "a"}, labels)
+    entry = json.loads(cache.read_text())["lidar"]
+    assert edited({"weights": [w + 1e-6 for w in entry["weights"]]})  # weights off their counts
+    _recount(cache, "lidar", {"data": "a"}, labels)
+    assert edited({"counts": [1, 3]})  # one class short
+    _recount(cache, "lidar", {"data": "a"}, labels)
+    short = {"counts": [1, 3, 1], "weights": [0.0, 0.1]}
+    assert edited({**short, "digest": "sha256:" + hashlib.sha256(json.dumps(
+        [{"data": "a"}, short["counts"], short["weights"]], sort_keys=True).encode()).hexdigest()[:20]})
+    with pytest.raises(ValueError, match="no cached class weights for 'camera' and no labels to count"):
+        from pyfu_registry.train.losses import cached_class_weights
+
+        cached_class_weights(cache, "camera", {"data": "a"}, None, 3)
+
+
+def test_label_counts_are_int64_and_drop_ids_out_of_range() -> None:
+    counts = count_labels([torch.tensor([[0, 1, 2, 3, -1]], dtype=torch.int16), torch.tensor([2.0, 2.0])], 3)
+    assert counts == [1, 1, 3] and all(type(c) is int for c in counts)  # 3 and -1 are no class of 3
+
+
+def test_the_loss_normalises_by_the_weight_of_labelled_pixels_only() -> None:
+    logits = torch.tensor([[[[2.0, 0.0, 1.0]], [[0.0, 1.0, 1.0]], [[1.0, 3.0, 0.0]]]])
+    target = torch.tensor([[[1, 2, 0]]])
+    weight = torch.tensor([5.0, 2.0, 0.5], dtype=torch.float64)  # a weight on class 0 must change nothing
+    log_p = torch.log_softmax(logits, dim=1)[0, :, 0]
+    expected = (2.0 * -log_p[1, 0] + 0.5 * -log_p[2, 1]) / (2.0 + 0.5)
+    loss = weighted_cross_entropy(logits, target, weight)
+    assert loss.dtype == torch.float32 and loss.item() == pytest.approx(expected.item())
