@@ -48,7 +48,7 @@ class DemoConfig:
     columns: int = 512
     image_hw: tuple[int, int] = (96, 320)
     seed: int = 0
-    iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 160, "camera": 80, "fusion": 120})
+    iterations: dict[str, int] = field(default_factory=lambda: {"lidar": 100, "camera": 50, "fusion": 70})
     batch_size: int = 8
     variants: tuple[str, ...] = ("late_fusion", "pyfu")
     precision: str = "fp32"  # bf16 autocast trains ~20% faster on CPU but ended ~2 mIoU points lower here

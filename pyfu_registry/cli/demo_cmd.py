@@ -36,7 +36,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder (default: outputs/demo)")
     parser.add_argument("--scans", type=int, default=45, help="scans per sequence, four sequences (default: 45)")
     parser.add_argument("--iterations", type=_iterations, metavar="N|stage=N,...",
-                        help="training iterations (default: lidar=160,camera=80,fusion=120)")
+                        help="training iterations (default: lidar=100,camera=50,fusion=70)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--variants", default="late_fusion,pyfu",
                         help="fusion variants to train and compare: late_fusion, pyfu, pfb (default: late_fusion,pyfu)")
