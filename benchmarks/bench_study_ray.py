@@ -6,7 +6,7 @@ per run, ``--set train.threads=1``), and prints both wall times, their ratio, wh
 metrics are identical run for run, and the machine's load (``uptime``) before and after.
 The cluster's start is not in the Ray time (a team's cluster is already up).
 
-Usage: ``.venv/bin/python benchmarks/bench_study_ray.py [--work DIR] [--fusion-iterations 24] [--json]``.
+Usage: ``.venv/bin/python benchmarks/bench_study_ray.py [--work DIR] [--fusion-iterations 400] [--json]``.
 """
 
 from __future__ import annotations
@@ -51,7 +51,8 @@ def metrics(out: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, help="folder for data and outputs (default: a temporary one)")
-    parser.add_argument("--fusion-iterations", type=int, default=24)
+    parser.add_argument("--fusion-iterations", type=int, default=400,
+                        help="fusion iterations per run (default 400: enough work that Ray's fixed start-up is not all)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="bench-study-ray-"))

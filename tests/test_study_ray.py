@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from pyfu_registry.study import load_study
-from pyfu_registry.study.plan import plan_study
+from pyfu_registry.study.plan import longest_first, plan_study, stage_cost
 from pyfu_registry.study.runner import recipe_sha256
 from study_fixtures import write_tiny_study
 
@@ -63,6 +63,13 @@ def test_the_plan_trains_each_shared_stage_once(tiny_root, tmp_path):
     assert [len(n.stages) for n in nodes] == [3, 3, 3, 3]
     order = list(stages)
     assert all(order.index(u) < order.index(k) for k, n in stages.items() for u in n.upstream)  # topological
+    # Ray is handed the stages upstream first and, of those at one depth, the most work first: PyFu's
+    # fusion stages (PFB + PFH + late fusion) before LF's (late fusion only), both seeds
+    submitted = longest_first(stages)
+    assert all(submitted.index(u) < submitted.index(k) for k, n in stages.items() for u in n.upstream)
+    fusions = [stages[k].runs[0] for k in submitted if stages[k].name == "fusion"]
+    assert [label.split()[0] for label in fusions] == ["PyFu", "PyFu", "LF", "LF"], fusions
+    assert stage_cost(stages[submitted[-4]]) > stage_cost(stages[submitted[-1]]) > 0
 
 
 @pytest.fixture(scope="module")

@@ -207,7 +207,7 @@ def test_the_class_weight_cache_records_a_digest_of_what_it_holds(tmp_path, caps
         cache.write_text(json.dumps(entries))
         capsys.readouterr()
         _, counted = _recount(cache, "lidar", {"data": "b"} if "fingerprint" in change else {"data": "a"}, labels)
-        return counted and "counting them again" in capsys.readouterr().err
+        return counted and "(edited?); counting them again\n" in capsys.readouterr().err
 
     assert edited({"fingerprint": {"data": "b"}})  # relabelled for other data: only the digest tells
     _recount(cache, "lidar", {"data": "a"}, labels)
@@ -217,10 +217,24 @@ def test_the_class_weight_cache_records_a_digest_of_what_it_holds(tmp_path, caps
     assert edited({"weights": [w + 1e-6 for w in entry["weights"]]})  # weights off their counts
     _recount(cache, "lidar", {"data": "a"}, labels)
     assert edited({"counts": [1, 3]})  # one class short
+
+    def signed(counts: list, weights: list) -> dict:  # an edit that recomputes the digest too
+        text = json.dumps([{"data": "a"}, counts, weights], sort_keys=True)
+        return {"counts": counts, "weights": weights, "digest": "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:20]}
+
+    for counts, weights in (([1, 3, 1], [0.0, 0.1]),  # a weight short
+                            ([1, 3], [*log_frequency_weights([1, 3]), 5.0]),  # a count short
+                            ([1, 3, 1], [w + 0.5 for w in first])):  # weights that are not their counts'
+        _recount(cache, "lidar", {"data": "a"}, labels)
+        assert edited(signed(counts, weights)), (counts, weights)
+    unsorted = {"z": 1, "a": 2}  # the file is written with sorted keys: the digest must not depend on the order
+    _recount(cache, "other", unsorted, labels)
+    assert _recount(cache, "other", unsorted, labels)[1] is False
     _recount(cache, "lidar", {"data": "a"}, labels)
-    short = {"counts": [1, 3, 1], "weights": [0.0, 0.1]}
-    assert edited({**short, "digest": "sha256:" + hashlib.sha256(json.dumps(
-        [{"data": "a"}, short["counts"], short["weights"]], sort_keys=True).encode()).hexdigest()[:20]})
+    assert edited({"counts": ["many", 3, 1]})  # not numbers
+    cache.write_text("{not json")  # a damaged file is an empty cache, written again
+    assert _recount(cache, "lidar", {"data": "a"}, labels) == (first, True)
+    assert json.loads(cache.read_text())["lidar"]["weights"] == first
     with pytest.raises(ValueError, match="no cached class weights for 'camera' and no labels to count"):
         from pyfu_registry.train.losses import cached_class_weights
 
@@ -230,6 +244,8 @@ def test_the_class_weight_cache_records_a_digest_of_what_it_holds(tmp_path, caps
 def test_label_counts_are_int64_and_drop_ids_out_of_range() -> None:
     counts = count_labels([torch.tensor([[0, 1, 2, 3, -1]], dtype=torch.int16), torch.tensor([2.0, 2.0])], 3)
     assert counts == [1, 1, 3] and all(type(c) is int for c in counts)  # 3 and -1 are no class of 3
+    many = 2**24 + 1  # a count float32 cannot hold exactly (real data sets count billions of points)
+    assert count_labels([torch.ones(many, dtype=torch.uint8)], 2) == [0, many]
 
 
 def test_the_loss_normalises_by_the_weight_of_labelled_pixels_only() -> None:
@@ -240,3 +256,6 @@ def test_the_loss_normalises_by_the_weight_of_labelled_pixels_only() -> None:
     expected = (2.0 * -log_p[1, 0] + 0.5 * -log_p[2, 1]) / (2.0 + 0.5)
     loss = weighted_cross_entropy(logits, target, weight)
     assert loss.dtype == torch.float32 and loss.item() == pytest.approx(expected.item())
+    small = torch.tensor([0.0, 0.3, 0.2])  # weights of the labelled pixels summing to less than 1
+    expected = (0.3 * -log_p[1, 0] + 0.2 * -log_p[2, 1]) / (0.3 + 0.2)
+    assert weighted_cross_entropy(logits, target, small).item() == pytest.approx(expected.item())

@@ -46,6 +46,38 @@ class RunNode:
         return f"{self.variant} seed {self.seed}"
 
 
+def stage_cost(node: StageNode, parameters: dict[str, int] | None = None) -> int:
+    """A stage's expected training work, up to a constant: iterations x batch size x the parameters
+    of its recipe's model (counted on the meta device, once per model section in ``parameters``)."""
+    import json
+
+    import torch
+
+    from ..graph.assemble import assemble
+    from ..graph.validate import validate_recipe
+
+    stage = next(s for s in node.recipe.train.stages if s.name == node.name)
+    section = json.dumps(node.recipe.model.model_dump(mode="json"), sort_keys=True)
+    cache = {} if parameters is None else parameters
+    if section not in cache:
+        with torch.device("meta"):
+            model = assemble(validate_recipe(node.recipe), load_checkpoints=False)
+            cache[section] = sum(p.numel() for p in model.parameters())
+    return stage.iterations * stage.batch_size * cache[section]
+
+
+def longest_first(stages: dict[str, StageNode]) -> list[str]:
+    """The stage keys in an order to submit them: by depth in the DAG (so upstream comes first),
+    and within a depth the most work first (:func:`stage_cost`), so that two workers do not end
+    with the longest stage running alone while the other idles."""
+    depth: dict[str, int] = {}
+    for key, node in stages.items():  # insertion order is topological
+        depth[key] = 1 + max((depth[u] for u in node.upstream), default=-1)
+    parameters: dict[str, int] = {}
+    cost = {key: stage_cost(node, parameters) for key, node in stages.items()}
+    return sorted(stages, key=lambda key: (depth[key], -cost[key]))
+
+
 def run_stage_keys(recipe: Recipe, store: Path, device_type: str) -> list[tuple[str, str]]:
     """``(stage name, fingerprint)`` of each of the recipe's stages in the store layout."""
     return [(stage.name, stage_files(recipe, i, store, store, device_type).fingerprint.digest)

@@ -22,7 +22,7 @@ from typing import Any
 
 from ..errors import PyfuError
 from ..recipe.schema import Recipe
-from .plan import RunNode, StageNode
+from .plan import RunNode, StageNode, longest_first
 
 INSTALL = 'pip install -e ".[ray]"  (or pip install "ray>=2.9")'
 
@@ -150,7 +150,8 @@ class RayStudy:
         train_remote = ray.remote(train_stage_task).options(name="pyfu-stage", **resources)
         eval_remote = ray.remote(evaluate_run_task).options(name="pyfu-evaluation", **resources)
         tasks: dict[str, _Task] = {}
-        for key, node in stages.items():
+        for key in longest_first(stages):  # the order Ray starts ready tasks in
+            node = stages[key]
             tasks[key] = _Task(key, node.label, node.upstream,
                                lambda attempt, deps, node=node: train_remote.remote(
                                    node.recipe, node.name, str(self.store), options.cpus_per_run, node.label,
