@@ -39,11 +39,41 @@ LONGEST_FILES = ("test_study_ray.py", "test_train_ddp.py", "test_export_onnx.py"
                  "test_cli_errors.py", "test_threads.py")
 
 
+#: Tests the quick tier (``-m "not slow"``) leaves out besides those marked ``slow`` in their files:
+#: more cases of a kind of test the quick tier runs once already (the full suite runs them all).
+QUICK_LEAVES_OUT = (
+    "tests/test_study_run.py::test_two_studies_share_a_store",
+    "tests/test_study_run.py::test_interrupted_study_continues_without_retraining",
+    "tests/test_study_run.py::test_progress_line_and_a_changed_variant_reruns",
+    "tests/test_train_loggers.py::test_a_failing_logger_is_named_once_and_training_finishes[log_",
+    "tests/test_extras.py::test_export_without_the_extra_exits_2_with_the_install_line[onnxruntime]",
+    "tests/test_progress.py::test_data_overlap_on_a_terminal_counts_the_scans",
+    "tests/test_plugin_scaffold.py::test_an_existing_non_empty_out_is_refused",
+    "tests/test_plugin_scaffold.py::test_the_skeleton_installs_and_passes_check_plugin[lidar_backbone]",
+    "tests/test_plugin_scaffold.py::test_the_skeleton_installs_and_passes_check_plugin[camera_backbone]",
+    "tests/test_plugin_scaffold.py::test_the_skeleton_installs_and_passes_check_plugin[head]",
+    "tests/test_plugin_scaffold.py::test_the_skeleton_installs_and_passes_check_plugin[logger]",
+    "tests/test_thirdparty_plugin.py::test_pyfu_plugins_doctor_reports_every_problem",
+    "tests/test_promises.py::test_check_plugin_cli_names_the_broken_promise",
+    "tests/test_data_pandaset_synth.py::test_paper_pandaset_table_in_order",
+    # the conformance kit over every built-in plugin: one per kind stays quick
+    *(f"tests/test_conformance.py::test_every_installed_plugin_conforms[pyfu-registry:{name}]"
+      for name in ("efficientps_rv", "timm_rv", "efficientps", "pspnet", "timm_camera", "irb", "lidar_semantic",
+                   "mlflow")),
+    *(f"tests/test_timm_backbones.py::test_timm_models_pass_the_conformance_suite[{case}]"
+      for case in ("timm_camera-mobilenetv3_small_050", "timm_camera-convnext_atto", "timm_rv-resnet18",
+                   "timm_rv-mobilenetv3_small_050")),
+)
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """An exhaustive test is a slow one too, so the quick tier ``-m "not slow"`` (whose ``-m``
-    replaces the default ``not exhaustive``) leaves it out as well; the longest files go first."""
+    replaces the default ``not exhaustive``) leaves it out as well, and so is each test of
+    :data:`QUICK_LEAVES_OUT`; the longest files go first."""
     for item in items:
-        if item.get_closest_marker("exhaustive") and not item.get_closest_marker("slow"):
+        if item.get_closest_marker("slow"):
+            continue
+        if item.get_closest_marker("exhaustive") or item.nodeid.startswith(QUICK_LEAVES_OUT):
             item.add_marker(pytest.mark.slow)
     rank = {name: i for i, name in enumerate(LONGEST_FILES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its order
