@@ -80,6 +80,34 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 @pytest.fixture
+def read_only_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """Make ``tmp_path/NAME`` a read-only folder; as root (who writes anywhere) the guarded write's
+    temporary file fails as on a read-only file system. Made writable again afterwards."""
+    import errno
+    import os
+
+    made: list[Path] = []
+
+    def make(name: str = "read_only") -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        folder.chmod(0o555)
+        made.append(folder)
+        if os.geteuid() == 0:
+            import pyfu_registry.outputs as outputs
+
+            def refused(*args, **kwargs):
+                raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+            monkeypatch.setattr(outputs.tempfile, "mkstemp", refused)
+        return folder
+
+    yield make
+    for folder in made:
+        folder.chmod(0o755)
+
+
+@pytest.fixture
 def write_recipe(tmp_path: Path):
     """Write a recipe mapping (extending the CPU demo unless told otherwise) and return its path."""
 

@@ -126,28 +126,18 @@ def test_sigterm_during_pyfu_export_leaves_no_hidden_file(trained_run, tmp_path)
         assert proc.returncode == 143 and "terminated (SIGTERM)" in err and "Traceback" not in err, err
 
 
-def test_export_into_a_read_only_folder_exits_2_before_any_work(tmp_path, monkeypatch, capsys):
+def test_export_into_a_read_only_folder_exits_2_before_any_work(read_only_folder, monkeypatch, capsys):
     pytest.importorskip("onnxruntime")
     import pyfu_registry.export as export
 
-    folder = tmp_path / "ro"
-    folder.mkdir()
-    folder.chmod(0o555)
-    if os.geteuid() == 0:  # root writes anywhere: fail the write check as a read-only file system would
-        def refused(*args, **kwargs):
-            raise OSError(errno.EROFS, os.strerror(errno.EROFS))
-
-        monkeypatch.setattr(outputs.tempfile, "mkstemp", refused)
+    folder = read_only_folder("ro")
 
     def no_work(*args, **kwargs):  # the model is never loaded: the folder is refused first
         raise AssertionError("export loaded the model before checking its folder")
 
     monkeypatch.setattr(export, "load_model", no_work)
     recipe = Path(__file__).resolve().parent.parent / "recipes" / "demo_cpu.yaml"
-    try:
-        assert main(["export", str(recipe), "--out", str(folder / "m.onnx")]) == 2
-    finally:
-        folder.chmod(0o755)
+    assert main(["export", str(recipe), "--out", str(folder / "m.onnx")]) == 2
     err = capsys.readouterr().err
     assert f"the export's folder (--out) {folder} cannot be written" in err and ("Read-only" in err or "Permission" in err), err
     assert "Traceback" not in err and list(folder.iterdir()) == []

@@ -73,7 +73,7 @@ def test_disk_full_during_a_save_exits_2_and_keeps_the_previous_checkpoint(tiny_
     assert not list(stage.glob(".checkpoint.pt.*.tmp"))
 
 
-def test_unusable_output_folders_exit_2_naming_the_path(trained_run, tmp_path, monkeypatch, capsys):
+def test_unusable_output_folders_exit_2_naming_the_path(trained_run, tmp_path, read_only_folder, capsys):
     recipe, out, _ = trained_run
     path = write_recipe(tmp_path / "recipe.yaml", tiny_recipe_data(Path(recipe.data.root), tmp_path / "x", LIDAR))
     a_file = tmp_path / "a_file"
@@ -84,20 +84,10 @@ def test_unusable_output_folders_exit_2_naming_the_path(trained_run, tmp_path, m
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert str(a_file) in err and "is a file, not a folder" in err and "Traceback" not in err, argv
-    read_only = tmp_path / "read_only"
-    read_only.mkdir()
-    read_only.chmod(0o555)
-    if os.geteuid() == 0:  # root writes anywhere: fail the write check as a read-only file system would
-        import pyfu_registry.outputs as outputs
-
-        def refused(*args, **kwargs):
-            raise OSError(errno.EROFS, os.strerror(errno.EROFS))
-
-        monkeypatch.setattr(outputs.tempfile, "mkstemp", refused)
+    read_only = read_only_folder()
     assert main(["train", str(path), "--out", str(read_only / "run")]) == 2
     err = capsys.readouterr().err
     assert str(read_only / "run") in err and ("Read-only" in err or "Permission denied" in err), err
-    read_only.chmod(0o755)
 
 
 def test_worker_error_keeps_its_original_message(tiny_root, tmp_path):

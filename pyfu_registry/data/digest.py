@@ -18,6 +18,7 @@ import hashlib
 import json
 import os
 from collections.abc import Iterator
+from typing import Any
 from pathlib import Path
 
 STATS_FILE = "stats.json"
@@ -40,6 +41,15 @@ def _key(root: Path) -> tuple:
         return (info.st_ino, info.st_size, info.st_mtime_ns)
 
     return (str(root), stat(root), stat(root / STATS_FILE))
+
+
+def hash_file(path: str | Path, digest: Any = None) -> Any:
+    """Feed ``path``'s bytes into ``digest`` (a new SHA-256 when None), a megabyte at a time; return it."""
+    digest = digest if digest is not None else hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest
 
 
 def _data_files(root: Path) -> Iterator[tuple[str, str]]:
@@ -73,9 +83,7 @@ def content_digest(root: Path) -> str:
     digest = hashlib.sha256()
     for rel, path in _data_files(root):
         digest.update(f"{rel}\0".encode("utf-8", "surrogateescape"))
-        with open(path, "rb") as handle:
-            for block in iter(lambda: handle.read(1 << 20), b""):
-                digest.update(block)
+        hash_file(path, digest)
         digest.update(b"\n")
     return "sha256:" + digest.hexdigest()[:20]
 

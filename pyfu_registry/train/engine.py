@@ -141,7 +141,6 @@ class StageRunner:
         self.ctx = ctx
         self.resume = resume
         self.overwrite = overwrite
-        self.in_store = place.in_store
         self.stop_after = stop_after
         self.model_factory = model_factory
         self.data = data
@@ -261,7 +260,7 @@ class StageRunner:
                            fingerprint=self.fingerprint)
 
     def _say_interrupted(self, signal_name: str, state: StageState) -> None:
-        how = ("run the same command again (the stage store resumes it)" if self.in_store
+        how = ("run the same command again (the stage store resumes it)" if self.place.in_store
                else "continue with --resume")
         message = (f"{signal_name}: stage {self.config.name!r} stopped at iteration {state.iteration} with a checkpoint "
                    f"in {self.ckpt_path}; {how}")
@@ -273,11 +272,11 @@ class StageRunner:
 
     def _skip_complete(self, record: CheckpointRecord) -> StageResult:
         if self.ctx.is_main:
-            what = "reusing it" if self.in_store else "skipping"
+            what = "reusing it" if self.place.in_store else "skipping"
             print(f"[{self.config.name}] already complete in {self.ckpt_path}; {what}", file=sys.stderr)
         return StageResult(self.config.name, self.dir, self.ckpt_path, True, int(record.iteration),
                            int(record.max_iterations), dict(record.valid), skipped=True,
-                           reused=self.in_store, fingerprint=self.fingerprint)
+                           reused=self.place.in_store, fingerprint=self.fingerprint)
 
     def _begin(self, state: StageState, resumed: CheckpointRecord | None) -> None:
         """Rank 0 tidies the folder (stale temporaries; on resume the log cut back to the checkpoint's

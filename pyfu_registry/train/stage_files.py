@@ -11,12 +11,12 @@ checkpoint's format and digest stay in :mod:`.checkpoint`.
 
 from __future__ import annotations
 
-import hashlib
 from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..data.digest import hash_file
 from ..errors import PyfuError
 from ..locks import LockHeld, folder_lock
 from ..recipe.schema import Recipe
@@ -164,11 +164,7 @@ def checkpoint_identity(path: Path) -> str:
         return recorded
     if not path.is_file():
         return f"missing:{path}"
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return "sha256:" + digest.hexdigest()[:20]
+    return "sha256:" + hash_file(path).hexdigest()[:20]
 
 
 def hold_lock(stack: ExitStack, ctx: DistContext, folder: Path, what: str, *, wait: bool = False) -> None:
