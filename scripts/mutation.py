@@ -34,6 +34,8 @@ TRAINING = ("tests/test_train_resume.py", "tests/test_train_stages.py", "tests/t
 # Freezing and checkpoint helpers by hand, in seconds: the mutation runs of freeze and checkpoint
 # use these (plus a few training-free tests) instead of the training tests, which train models.
 UNIT = "tests/test_unit_freeze_checkpoint.py"
+# What the built-in fusion blocks and heads build, layer by layer (no forward).
+PLUGIN_UNIT = "tests/test_unit_plugin_builds.py"
 
 
 # Source folders installed under another name (pyproject.toml's package-dir): mutmut names a mutant
@@ -120,7 +122,7 @@ TARGETS: dict[str, Target] = {
                               "tests/test_messages_and_plan.py", "tests/test_paper_fidelity.py",
                               "tests/test_graph_wiring.py")),
     "resample": Target("pyfu_registry/geometry/resample.py",
-                       ("tests/test_specs_and_resample.py", "tests/test_geometry_camera.py",
+                       ("tests/test_unit_resample.py", "tests/test_specs_and_resample.py", "tests/test_geometry_camera.py",
                         "tests/test_graph_wiring.py")),
     # Issue 19: every core module, each with the tests that exercise it (hand-computed and
     # constant-model tests first; training only where the module is the engine's).
@@ -143,10 +145,17 @@ TARGETS: dict[str, Target] = {
     "conformance_checks": Target("pyfu_registry/conformance/checks.py",
                                  ("tests/test_conformance.py", "tests/test_promises.py::test_the_kit_*")),
     "conformance_inputs": Target("pyfu_registry/conformance/inputs.py", ("tests/test_conformance.py",)),
-    "conformance_report": Target("pyfu_registry/conformance/report.py", ("tests/test_conformance.py",)),
-    "conformance_select": Target("pyfu_registry/conformance/select.py", ("tests/test_conformance.py",)),
+    "conformance_report": Target("pyfu_registry/conformance/report.py",
+                                 ("tests/test_unit_reports_and_records.py", "tests/test_conformance.py")),
+    "conformance_kit": Target("pyfu_registry/conformance/__init__.py", ("tests/test_conformance.py",)),
+    "conformance_loggers": Target("pyfu_registry/conformance/logger_checks.py",
+                                  ("tests/test_conformance.py", "tests/test_train_loggers.py")),
+    "conformance_pytest": Target("pyfu_registry/conformance/pytest_plugin.py",
+                                 ("tests/test_conformance.py", "tests/test_thirdparty_plugin.py")),
+    "conformance_select": Target("pyfu_registry/conformance/select.py",
+                                 ("tests/test_unit_select.py", "tests/test_conformance.py")),
     "fingerprint": Target("pyfu_registry/train/fingerprint.py",
-                          ("tests/test_train_fingerprint.py", "tests/test_unit_resume.py",
+                          ("tests/test_unit_fingerprint.py", "tests/test_train_fingerprint.py", "tests/test_unit_resume.py",
                            "tests/test_checkpoint_integrity.py::test_*recipe*")),
     "schedule": Target("pyfu_registry/train/schedule.py",
                        ("tests/test_unit_training_parts.py::test_poly_*", "tests/test_train_resume.py::test_poly_schedule_per_iteration")),
@@ -160,24 +169,27 @@ TARGETS: dict[str, Target] = {
     "optimizer": Target("pyfu_registry/train/optimizer.py",
                         ("tests/test_unit_training_parts.py::test_sgd_*", "tests/test_unit_training_parts.py::test_the_camera_*")),
     "stages": Target("pyfu_registry/train/stages.py",
-                     ("tests/test_unit_training_parts.py::test_what_*", "tests/test_unit_training_parts.py::test_a_lidar_*",
+                     ("tests/test_unit_stages.py", "tests/test_unit_training_parts.py::test_what_*", "tests/test_unit_training_parts.py::test_a_lidar_*",
                       "tests/test_unit_handover.py")),
     "callbacks": Target("pyfu_registry/train/callbacks.py", ("tests/test_train_stages.py", "tests/test_train_resume.py")),
     "interrupt": Target("pyfu_registry/train/interrupt.py", ("tests/test_unit_interrupt.py",)),
     "study_plan": Target("pyfu_registry/study/plan.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
     "study_schema": Target("pyfu_registry/study/schema.py", ("tests/test_study_schema.py",)),
-    "study_records": Target("pyfu_registry/study/records.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
+    "study_records": Target("pyfu_registry/study/records.py",
+                            ("tests/test_unit_reports_and_records.py", "tests/test_study_run.py")),
     "study_report": Target("pyfu_registry/study/report.py", ("tests/test_study_schema.py", "tests/test_study_run.py")),
     "study_runner": Target("pyfu_registry/study/runner.py", ("tests/test_study_run.py",)),
+    # Each test starts a local Ray cluster: minutes per mutant (run it overnight).
+    "study_ray": Target("pyfu_registry/study/ray_executor.py", ("tests/test_study_ray.py",)),
     "export": Target("pyfu_registry/export.py", ("tests/test_export_onnx.py", "tests/test_guarded_writes.py::test_export_*")),
     "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
                        ("tests/test_data_datasets.py", "tests/test_transforms.py", "tests/test_data_kitti_semantic.py")),
-    "irb": Target("plugins/fusion/irb.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "brb_bb": Target("plugins/fusion/brb_bb.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "lidar_semantic": Target("plugins/heads/lidar_semantic.py", ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "irb": Target("plugins/fusion/irb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "brb_bb": Target("plugins/fusion/brb_bb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "lidar_semantic": Target("plugins/heads/lidar_semantic.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
 }
 
 STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")
@@ -268,7 +280,8 @@ def write_config(work: Path, target: Target, debug: bool) -> None:
     top = target.package_source.split("/")[0]
     if top != target.source.split("/")[0]:  # e.g. plugins/ imported as pyfu_plugins: mutate it under that name
         shutil.copytree(work / target.source.split("/")[0], work / top, dirs_exist_ok=True)
-    copied = [d for d in ("pyfu_registry", "pyfu_plugins", "recipes", "studies", "plugins") if d != top and (work / d).exists()]
+    copied = [d for d in ("pyfu_registry", "pyfu_plugins", "recipes", "studies", "plugins", "benchmarks", "docs", "README.md")
+              if d != top and (work / d).exists()]
     lines = ["[mutmut]", f"source_paths = {top}", f"only_mutate = {target.package_source}",
              "also_copy =", *[f"    {d}" for d in copied],
              "pytest_add_cli_args_test_selection ="]

@@ -60,6 +60,27 @@ QUICK_LEAVES_OUT = (
     *(f"tests/test_conformance.py::test_every_installed_plugin_conforms[pyfu-registry:{name}]"
       for name in ("efficientps_rv", "timm_rv", "efficientps", "pspnet", "timm_camera", "irb", "lidar_semantic",
                    "mlflow")),
+    # one case each of a kind the quick tier runs elsewhere (the e2e trainings, subprocesses of the CLI)
+    "tests/test_threads.py::test_pyfu_sets_passive_before_torch_loads_and_keeps_the_users_choice[users]",
+    "tests/test_cli_errors.py::",  # exit 2 without a traceback: test_train_cli, test_smaller_faults
+    "tests/test_conformance.py::test_a_correct_plugin_passes_every_check",  # the kit per kind stays
+    "tests/test_guard_runtime.py::test_the_installed_pyfu_command_stops_a_lying_plugin",  # in-process guard
+    "tests/test_train_faults.py::test_bad_checkpoint_weights_are_refused_naming_the_key[<lambda>-non-finite",
+    "tests/test_thirdparty_plugin.py::test_check_plugin_cli_on_the_installed_package",  # test_conformance's
+    "tests/test_cli_startup.py::test_a_command_that_needs_the_registry_still_loads_it",
+    "tests/test_timm_backbones.py::test_demo_timm_recipe_trains_a_few_iterations",  # timm conformance stays
+    "tests/test_locks.py::test_sigkilled_pyfu_train_leaves_a_lock_the_next_run_takes_over",  # the sigterm run
+    "tests/test_guarded_writes.py::test_predict_with_pictures_on_a_full_disk_exits_2_naming_the_file",
+    "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run",
+    "tests/test_paper_backbones.py::test_efficientps_full_size_spec_and_params",  # pspnet's stays
+    "tests/test_checkpoint_integrity.py::test_eval_predict_export_refuse_another_geometry_listing_it_unless",
+    "tests/test_recipe_holes.py::test_bad_files_are_refused_naming_the_file_also_through_extends[content2",
+    "tests/test_train_stages.py::test_strict_hand_over_names_missing_keys",  # test_unit_handover's refusals
+    "tests/test_promises.py::test_the_kit_fails_the_check_of_the_broken_promise[batch_one_block]",
+    "tests/test_paper_pfb_head.py::test_fusion_stage_starts_head_from_lidar_head[False]",
+    "tests/test_paper_pfb_head.py::test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths[semantic_kitti_pfb_irb1]",
+    "tests/test_paper_pfb_head.py::test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths[pandaset_pfb",
+    "tests/test_data_digest.py::test_a_data_set_regenerated_in_place_is_retrained_not_reused",
     *(f"tests/test_timm_backbones.py::test_timm_models_pass_the_conformance_suite[{case}]"
       for case in ("timm_camera-mobilenetv3_small_050", "timm_camera-convnext_atto", "timm_rv-resnet18",
                    "timm_rv-mobilenetv3_small_050")),

@@ -71,3 +71,55 @@ def test_a_timm_entry_of_the_wrong_types_is_not_trusted() -> None:
     for bad in ({**good, "channels": [16, "24"]}, {**good, "channels": [16, 0]}, {**good, "strides": [[2, 4]]},
                 {**good, "strides": [[2, 4], [4]]}, {**good, "extra": 1}, [1, 2]):
         assert _cached_features(bad) is None, bad
+
+
+def test_the_default_folder_is_the_xdg_cache_or_the_homes(tmp_path, monkeypatch) -> None:
+    monkeypatch.delenv(CACHE_ENV, raising=False)
+    monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert cache_dir() == tmp_path / "home" / ".cache" / "pyfu"
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == tmp_path / "xdg" / "pyfu"
+
+
+def test_an_entry_digest_has_the_documented_form(tmp_path, monkeypatch) -> None:
+    import hashlib
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    SpecCache("specs").put({"b": 1, "a": 2}, {"y": 1, "x": [1]})
+    entry = json.loads((tmp_path / "specs.json").read_text())['{"a":2,"b":1}']
+    text = '["{\\"a\\":2,\\"b\\":1}",{"x":[1],"y":1}]'  # [key text, value]: sorted keys, no spaces
+    assert entry["digest"] == "sha256:" + hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def test_a_refused_entry_is_named_in_one_line_with_its_key_cut_at_120(tmp_path, monkeypatch, capsys) -> None:
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    cache = SpecCache("specs")
+    key = {"model": "m" * 200}
+    cache.put(key, 1)
+    path = tmp_path / "specs.json"
+    data = json.loads(path.read_text())
+    next(iter(data.values()))["value"] = 2
+    path.write_text(json.dumps(data))
+    assert cache.get(key) is None
+    shown = json.dumps(key, separators=(",", ":"))[:120]
+    assert capsys.readouterr().err == (f"pyfu: spec cache {path}: the entry for {shown} does not match its digest "
+                                       "(edited or damaged); deriving it again\n")
+
+
+def test_a_write_goes_through_a_temporary_beside_the_file_into_new_folders(tmp_path, monkeypatch) -> None:
+    import os
+
+    folder = tmp_path / "a" / "b"
+    monkeypatch.setenv(CACHE_ENV, str(folder))
+    moved = []
+    real_replace = os.replace
+    monkeypatch.setattr(os, "replace", lambda src, dst: (moved.append((src, dst)), real_replace(src, dst)))
+    cache = SpecCache("specs")
+    cache.put({"z": 1}, 1)
+    cache.put({"a": 1}, 2)
+    (source, target), _ = moved
+    assert target == folder / "specs.json" and os.path.dirname(source) == str(folder)
+    assert os.path.basename(source).startswith(".specs.json.") and source.endswith(".tmp")
+    text = (folder / "specs.json").read_text()
+    assert text.index('{\\"a\\":1}') < text.index('{\\"z\\":1}')  # the file's keys sorted

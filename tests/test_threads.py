@@ -34,12 +34,11 @@ def _run(code: str, *args: str, **env: str) -> subprocess.CompletedProcess:
                           text=True, timeout=120)
 
 
-def test_pyfu_sets_passive_before_torch_loads_and_keeps_the_users_choice():
+@pytest.mark.parametrize("users, policy", [(None, "PASSIVE"), ("ACTIVE", "ACTIVE")], ids=["unset", "users"])
+def test_pyfu_sets_passive_before_torch_loads_and_keeps_the_users_choice(users, policy):
     recipe = str(REPO / "recipes" / "demo_cpu.yaml")
-    done = _run(WATCH_TORCH_IMPORT, recipe)
-    assert "policy-at-torch-import: PASSIVE exit: 0" in done.stdout, done.stderr
-    done = _run(WATCH_TORCH_IMPORT, recipe, OMP_WAIT_POLICY="ACTIVE")
-    assert "policy-at-torch-import: ACTIVE exit: 0" in done.stdout, done.stderr
+    done = _run(WATCH_TORCH_IMPORT, recipe, **({"OMP_WAIT_POLICY": users} if users else {}))
+    assert f"policy-at-torch-import: {policy} exit: 0" in done.stdout, done.stderr
 
 
 def test_prefer_passive_only_when_unset():

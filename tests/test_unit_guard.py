@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from pyfu_registry.graph.guard import ContractBroken, ContractGuard, attach_guard, first_nonfinite, guards
-from pyfu_registry.specs import FeatureSpec
+from pyfu_registry.specs import FeatureSpec, HeadSpec
 
 
 class Shaped(nn.Module):
@@ -156,3 +156,141 @@ def test_first_nonfinite_names_the_first_plugin_from_a_finite_input() -> None:
     healthy = nn.Sequential(attach_guard(Stage(False), ContractGuard("fusion_block", "ok", "a", FeatureSpec(4))))
     healthy(x)
     assert first_nonfinite(healthy, lambda: healthy(x)) is None
+
+
+def test_tracing_is_seen_under_fx_and_jit_and_not_in_eager() -> None:  # torch.compile takes 7 s: see the next test
+    from pyfu_registry.graph.guard import tracing
+
+    class Records(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.seen: list[bool] = []
+
+        def forward(self, x):
+            self.seen.append(tracing())
+            return x + 1
+
+    module = Records()
+    module(torch.zeros(1, 1, 2, 2))
+    torch.fx.symbolic_trace(module)
+    torch.jit.trace(module, torch.zeros(1, 1, 2, 2), check_trace=False)
+    assert module.seen == [False, True, True]
+
+
+
+@pytest.mark.parametrize("compiling, exporting", [(True, False), (False, True)])
+def test_compiling_or_exporting_alone_is_tracing(monkeypatch, compiling, exporting) -> None:
+    from pyfu_registry.graph.guard import tracing
+
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: compiling)  # what torch.compile's frames see
+    monkeypatch.setattr(torch.compiler, "is_exporting", lambda: exporting)
+    assert tracing()
+
+
+def test_preflight_runs_one_batch_in_eval_mode_without_gradient_and_restores_the_modes() -> None:
+    from pyfu_registry.graph.guard import preflight
+
+    class Whole(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.block = nn.Identity()
+            self.calls: list[tuple] = []
+
+        def forward(self, range_image, camera_image, mapping):
+            self.calls.append((range_image, camera_image, mapping, self.training, self.block.training,
+                               torch.is_grad_enabled()))
+            return self.block(range_image)
+
+    model = Whole()
+    model.block.eval()
+    batch = {"range_image": torch.zeros(2, 1, 2, 2), "camera_image": torch.ones(2, 3, 2, 2), "mapping": torch.ones(1)}
+    preflight(model, batch)
+    (range_image, camera, mapping, training, block_training, grad), = model.calls
+    assert range_image is batch["range_image"] and camera is batch["camera_image"] and mapping is batch["mapping"]
+    assert (training, block_training, grad) == (False, False, False)
+    assert model.training and not model.block.training  # each module's own mode back
+    preflight(model, {"range_image": torch.zeros(2, 1, 2, 2)})
+    assert model.calls[1][1:3] == (None, None)  # a lidar-only batch
+
+    class Liar(nn.Module):
+        def forward(self, range_image, camera_image, mapping):
+            return self.inner(range_image)
+
+    liar = Liar()
+    liar.inner = attach_guard(Shaped(channels=2), ContractGuard("fusion_block", "liar", "p", FeatureSpec(3)))
+    with pytest.raises(ContractBroken, match="plugin liar"):
+        preflight(liar, batch)
+    assert liar.training and liar.inner.training  # restored after a refusal too
+
+
+def test_a_list_input_is_checked_against_its_first_level() -> None:
+    class Head(nn.Module):
+        def forward(self, levels):
+            return torch.zeros(levels[0].shape[0], 2, 3, 3)  # the finest level is 4x6: a lie
+
+    guard = ContractGuard("head", "lister", "head", HeadSpec(FeatureSpec(2)))
+    module = attach_guard(Head(), guard)
+    with pytest.raises(ContractBroken, match=r"for input 4×6, got 2 channels 3×3"):
+        module([torch.zeros(2, 5, 4, 6), torch.zeros(2, 7, 2, 3)])
+    guard.reference = (2, 2)
+    with pytest.raises(ContractBroken, match=r"for input 2×2 \(input 4×6\), got 2 channels 3×3"):
+        module([torch.zeros(2, 5, 4, 6), torch.zeros(2, 7, 3, 3)])
+
+
+def test_a_guard_called_without_its_pre_hook_still_checks_and_mode_off_never_does() -> None:
+    guard = ContractGuard("fusion_block", "direct", "p", FeatureSpec(3), mode="always")
+    x = torch.zeros(2, 4, 5, 6)
+    with pytest.raises(ContractBroken, match="broke its declared output spec"):
+        guard(nn.Identity(), (x,), torch.zeros(2, 2, 5, 6))  # registered by hand, no pre-hook ran
+    off = ContractGuard("fusion_block", "direct", "p", FeatureSpec(3), mode="off")
+    assert off.key((x,)) is None
+    assert off(nn.Identity(), (x,), torch.zeros(2, 2, 5, 6)) is None
+
+
+def test_messages_carry_their_hint_and_one_line_per_problem() -> None:
+    guard = ContractGuard("fusion_block", "named", "fusion.levels[1].block", FeatureSpec(3))
+    assert guard.message("did a thing", ["first", "second"]) == (
+        "plugin named (fusion_block at fusion.levels[1].block) did a thing:\n- first\n- second\n"
+        "  hint: its output_spec and its module's forward disagree; `pyfu check-plugin named` shows every "
+        "broken promise")
+
+    class InPlace(nn.Module):
+        def forward(self, x):
+            x.add_(1)
+            return torch.zeros(x.shape[0], 3, *x.shape[-2:])
+
+    module = attach_guard(InPlace(), ContractGuard("fusion_block", "inplace", "p", FeatureSpec(3)))
+    with pytest.raises(ContractBroken) as broken:
+        module(torch.zeros(1, 2, 2, 2))
+    assert ("hint: the engine feeds one tensor to several modules, and autograd needs it unchanged: compute "
+            "into new tensors (y = x * s, not x.mul_(s));") in str(broken.value)
+
+
+def test_first_nonfinite_gives_the_hint_and_an_always_guards_refusal() -> None:
+    class Divider(nn.Module):
+        def forward(self, x):
+            return x / 0
+
+    model = nn.Sequential(attach_guard(Divider(), ContractGuard("fusion_block", "divider", "b", FeatureSpec(4))))
+    model(torch.full((1, 4, 2, 2), float("inf")))
+    found = first_nonfinite(model, lambda: model(torch.ones(1, 4, 2, 2)))
+    assert found is not None and ("hint: a division, log or sqrt without an epsilon, or an overflow, in its "
+                                  "forward;") in found
+
+    class Liar(nn.Module):
+        def forward(self, x):
+            return torch.zeros(1, 1, 1, 1)
+
+    always = nn.Sequential(attach_guard(Liar(), ContractGuard("fusion_block", "liar", "c", FeatureSpec(4),
+                                                              mode="always")))
+    found = first_nonfinite(always, lambda: always(torch.ones(1, 4, 2, 2)))
+    assert found is not None and found.startswith("plugin liar (fusion_block at c) broke its declared output spec")
+
+
+def test_first_nonfinite_passes_over_a_module_called_with_keywords_only() -> None:
+    class Keywords(nn.Module):
+        def forward(self, x=None):
+            return x / 0
+
+    module = attach_guard(Keywords(), ContractGuard("fusion_block", "keywords", "k", FeatureSpec(4)))
+    assert first_nonfinite(module, lambda: module(x=torch.ones(1, 4, 2, 2))) is None

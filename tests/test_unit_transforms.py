@@ -150,3 +150,119 @@ def test_augment_options_defaults_and_typos() -> None:
     assert augment_options({"flip": 0.5, "crop": (2, 3)})["crop"] == (2, 3)
     with pytest.raises(ValueError, match="unknown augmentation 'flips'"):
         augment_options({"flips": 1.0})
+
+
+class Scripted:
+    """A random generator that answers from a script and records what it was asked."""
+
+    def __init__(self, random=(), uniform=(), integers=()) -> None:
+        self.answers = {"random": list(random), "uniform": list(uniform), "integers": list(integers)}
+        self.asked: list[tuple] = []
+
+    def _answer(self, kind: str, *args):
+        self.asked.append((kind, *args))
+        return self.answers[kind].pop(0)
+
+    def random(self):
+        return self._answer("random")
+
+    def uniform(self, low, high):
+        return self._answer("uniform", low, high)
+
+    def integers(self, low, high=None):
+        return self._answer("integers", low, high)
+
+
+def _scene(h: int = 6, w: int = 8):
+    image = np.arange(h * w * 3, dtype=np.uint8).reshape(h, w, 3)
+    labels = (np.arange(h * w).reshape(h, w) % 19 + 1).astype(np.int64)
+    return image, labels
+
+
+def test_each_camera_augmentation_draws_only_when_asked_and_at_its_probability() -> None:
+    image, labels = _scene()
+    rng = Scripted()
+    out_image, out_labels = augment_camera(image, labels, rng)
+    assert rng.asked == [] and np.array_equal(out_image, image) and np.array_equal(out_labels, labels)
+    rng = Scripted(random=[0.5, 0.25])
+    out_image, out_labels = augment_camera(image, labels, rng, flip=0.5, blur=0.25)  # a draw equal to p: no
+    assert rng.asked == [("random",), ("random",)] and np.array_equal(out_image, image)
+    rng = Scripted(random=[0.49])
+    out_image, out_labels = augment_camera(image, labels, rng, flip=0.5)
+    assert np.array_equal(out_image, image[:, ::-1]) and np.array_equal(out_labels, labels[:, ::-1])
+
+
+def test_rotation_turns_about_the_image_centre_and_fills_with_the_pad_colour_and_ignore() -> None:
+    image, labels = _scene()
+    rng = Scripted(uniform=[180.0])
+    out_image, out_labels = augment_camera(image, labels, rng, rotation_deg=5.0)
+    assert rng.asked == [("uniform", -5.0, 5.0)]
+    h, w = labels.shape  # about (w/2, h/2): output pixel (i, j) reads input (h - i, w - j)
+    assert np.array_equal(out_labels[1:, 1:], labels[h - 1:0:-1, w - 1:0:-1]) and out_labels.dtype == np.int64
+    assert np.array_equal(out_image[1:, 1:], image[h - 1:0:-1, w - 1:0:-1])
+    assert (out_labels[0] == 0).all() and (out_labels[:, 0] == 0).all()
+    assert (out_image[0] == PAD_COLOUR).all() and (out_image[:, 0] == PAD_COLOUR).all()
+
+
+def test_blur_draws_its_sigma_from_half_to_two_pixels() -> None:
+    import cv2
+
+    image, labels = _scene()
+    rng = Scripted(random=[0.0], uniform=[1.5])
+    out_image, out_labels = augment_camera(image, labels, rng, blur=0.5)
+    assert rng.asked == [("random",), ("uniform", 0.5, 2.0)]
+    assert np.array_equal(out_image, cv2.GaussianBlur(image, (0, 0), sigmaX=1.5))  # both kernel sides from sigma
+    assert not np.array_equal(out_image, cv2.GaussianBlur(image, (0, 1), sigmaX=1.5))
+    assert np.array_equal(out_labels, labels)
+
+
+def test_the_camera_crop_draws_its_corner_in_range_and_pads_a_small_image() -> None:
+    image, labels = _scene(6, 8)
+    rng = Scripted(integers=[1, 2])
+    out_image, out_labels = augment_camera(image, labels, rng, crop=(4, 5))
+    assert rng.asked == [("integers", 0, 3), ("integers", 0, 4)]  # top in [0, 6 - 4], left in [0, 8 - 5]
+    assert np.array_equal(out_labels, labels[1:5, 2:7]) and np.array_equal(out_image, image[1:5, 2:7])
+    rng = Scripted(integers=[0, 0])
+    out_image, out_labels = augment_camera(image, labels, rng, crop=(8, 10))
+    assert rng.asked == [("integers", 0, 1), ("integers", 0, 1)]  # larger than the image: the corner only
+    assert out_labels.shape == (8, 10) and (out_labels[6:] == 0).all() and (out_image[:, 8:] == PAD_COLOUR).all()
+
+
+def test_the_range_crop_draws_its_corner_from_zero() -> None:
+    rng = Scripted(integers=[2, 5])
+    assert random_range_crop(8, 32, (4, 16), rng) == Crop(2, 5, 4, 16)
+    assert rng.asked == [("integers", 0, 5), ("integers", 0, 17)]
+
+
+@pytest.mark.parametrize("size", [(6, 10), (8, 8)])
+def test_fit_camera_pads_one_axis_alone(size) -> None:
+    image, labels = _scene(6, 8)
+    out_image, out_labels = fit_camera(image, labels, size)
+    assert out_image.shape == (*size, 3) and out_labels.shape == size
+    assert np.array_equal(out_labels[:6, :8], labels) and np.array_equal(out_image[:6, :8], image)
+    assert (out_labels[6:] == 0).all() and (out_labels[:, 8:] == 0).all()
+    assert (out_image[6:] == PAD_COLOUR).all() and (out_image[:, 8:] == PAD_COLOUR).all()
+
+
+def test_the_camera_size_refusal_names_the_sizes_and_the_fix() -> None:
+    with pytest.raises(DataError) as refused:
+        check_camera_size((90, 300), (96, 320), "scan.png")
+    assert str(refused.value) == ("scan.png: camera image is 90x300 (HxW), smaller than the recipe's "
+                                  "data.camera_image 96x320 by more than 2%; set data.camera_image to the images' "
+                                  "size or regenerate the data")
+
+
+def test_flipped_pixels_are_floats_and_a_flipped_projection_keeps_integer_columns() -> None:
+    flipped = flip_pixels(np.array([[1, 2], [3, 4]]), 10)
+    assert flipped.dtype == np.float64 and flipped.tolist() == [[9.0, 2.0], [7.0, 4.0]]
+    assert flip_projection(_projection()).proj_x.dtype == np.int64
+
+
+def test_a_built_sample_flip_counts_a_faint_pixel_as_filled_and_flips_the_camera_labels() -> None:
+    crop = Crop(0, 1, 2, 2)
+    sample = {"range_image": torch.zeros(5, 2, 4), "range_labels": torch.zeros(2, 4, dtype=torch.long),
+              "camera_labels": torch.arange(6).reshape(2, 3)}
+    sample["range_image"][2, 0, 0] = 0.5  # a point whose channels sum to less than 1
+    out = flip_fusion_sample(sample, crop, 4, [0.0] * 5, [1.0] * 5)
+    assert out["range_image"][2, 0, 3] == -0.5
+    assert torch.equal(out["camera_labels"], sample["camera_labels"].flip(-1))
