@@ -1,0 +1,89 @@
+"""``pyfu graph``'s data, per variant of the demo recipes, written from docs/architecture.md: the
+nodes in order, every edge (which output feeds which module), the sizes on each grid, and the
+parameter counts, which must be those of the model the recipe builds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from pyfu_registry.graph import validate_recipe
+from pyfu_registry.graph.assemble import assemble
+from pyfu_registry.graph.summary import graph_summary
+from pyfu_registry.recipe.loader import load_recipe
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
+BACKBONES = [("range_image", "lidar_backbone"), ("camera_image", "camera_backbone")]
+PFB = [edge for k in range(3) for edge in ((f"lidar_backbone.pyramid[{k}]", f"pfb.level{k}"),
+                                           (f"camera_backbone.pyramid[{k}]", f"pfb.level{k}"),
+                                           ("mapping", f"pfb.level{k}"))]
+AGGREGATION = [(f"pfb.level{k}.fused", "pfb.aggregation") for k in range(3)]
+HEAD = [(f"pfb.aggregation.level{k}", "head") for k in range(3)]
+# decoders_first: A1 fuses the lidar decoder's final features with the camera decoder's (through
+# the mapping), A2 fuses A1 with the head's features; the classifier reads the last one.
+DECODERS = [("lidar_backbone.final", "late_fusion.decoders"), ("camera_backbone.final", "late_fusion.decoders"),
+            ("mapping", "late_fusion.decoders")]
+PYRAMID = [("late_fusion.decoders.fused", "late_fusion.pyramid"), ("head.features", "late_fusion.pyramid")]
+
+VARIANTS = {
+    "demo_lidar_only.yaml": ("lidar_only", [("range_image", "lidar_backbone")]),
+    "demo_late_fusion.yaml": ("late_fusion", [*BACKBONES, *DECODERS, ("late_fusion.decoders.fused", "classifier")]),
+    "demo_pfb.yaml": ("pfb", [*BACKBONES, *PFB, *AGGREGATION, *HEAD, ("head.features", "classifier")]),
+    "demo_cpu.yaml": ("pfb_pfh", [*BACKBONES, *PFB, *AGGREGATION, *HEAD, *DECODERS, *PYRAMID,
+                                  ("late_fusion.pyramid.fused", "classifier")]),
+}
+
+
+def _summary(name: str):
+    plan = validate_recipe(load_recipe(RECIPES / name))
+    return plan, graph_summary(plan)
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_every_edge_of_each_variant(name) -> None:
+    variant, edges = VARIANTS[name]
+    _, summary = _summary(name)
+    assert summary["variant"] == variant
+    assert [(e["from"], e["to"]) for e in summary["edges"]] == edges
+    targets = list(dict.fromkeys(to for _, to in edges))
+    assert [n["name"] for n in summary["nodes"]] == targets  # a node per module, in the order they run
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_parameter_counts_are_those_of_the_built_model(name) -> None:
+    plan, summary = _summary(name)
+    model = assemble(plan, load_checkpoints=False)
+    modules = {"lidar_backbone": "lidar_backbone", "camera_backbone": "camera_backbone", "head": "fusion_network.head",
+               "pfb.aggregation": "fusion_network.pfb.neck", "classifier": "fusion_network.classifier",
+               **{f"pfb.level{k}": f"fusion_network.pfb.fusion_modules.{k}" for k in range(3)},
+               "late_fusion.decoders": "fusion_network.late_fusion.0", "late_fusion.pyramid": "fusion_network.late_fusion.1"}
+    for node in summary["nodes"]:
+        module = model.get_submodule(modules[node["name"]])
+        assert node["parameters"] == sum(p.numel() for p in module.parameters()) > 0, node["name"]
+    assert summary["parameters"] == sum(p.numel() for p in model.parameters())
+
+
+def test_sizes_follow_each_grid_and_the_classifier_covers_the_crop() -> None:
+    _, summary = _summary("demo_cpu.yaml")
+    assert summary["input"] == {"range_image": [32, 512], "camera_image": [96, 320],
+                                "overlap": {"top": 0, "left": 197, "height": 20, "width": 118}}
+    nodes = {n["name"]: n for n in summary["nodes"]}
+    lidar, camera = nodes["lidar_backbone"], nodes["camera_backbone"]
+    assert (lidar["grid"], camera["grid"], nodes["pfb.level1"]["grid"]) == ("range", "camera", "crop")
+    assert lidar["outputs"]["pyramid[1]"] == {"channels": 48, "stride": [4, 16], "size": [8, 32]}  # 32 x 512 range view
+    assert camera["outputs"]["pyramid[1]"] == {"channels": 32, "stride": [8, 8], "size": [12, 40]}  # 96 x 320 image
+    assert nodes["pfb.level1"]["outputs"]["fused"] == {"channels": 72, "stride": [2, 8], "size": [10, 15]}  # 20 x 118
+    assert nodes["classifier"]["outputs"]["logits"] == {"channels": 20, "stride": [1, 1], "size": [20, 118]}
+    assert (lidar["recipe_path"], lidar["plugin"]) == ("model.lidar_backbone", "pyfu-registry:small_rv")
+    assert (nodes["pfb.level2"]["recipe_path"], nodes["pfb.aggregation"]["plugin"]) == ("model.fusion.levels[2]", None)
+    assert summary["recipe"] == load_recipe(RECIPES / "demo_cpu.yaml").name
+
+
+def test_the_summary_builds_nothing_in_memory() -> None:
+    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml"))
+    before = torch.empty(0).device
+    graph_summary(plan)
+    assert torch.empty(0).device == before  # the meta device stays inside the summary

@@ -1,0 +1,79 @@
+"""The study's table by hand: means and sample standard deviations over seeds, paired deltas to
+the first variant, which delta lies beyond its spread, the per-class rows, and the markdown
+exactly, for runs whose numbers are chosen so every figure can be checked in one's head."""
+
+from __future__ import annotations
+
+import pytest
+
+from pyfu_registry.study.records import RunRecord
+from pyfu_registry.study.report import Row, Spread, format_table, plot_study, summarize
+
+
+def run(variant: str, seed: int, miou: float, **per_class: float) -> RunRecord:
+    return RunRecord(variant, seed, [], miou, per_class, "fused", "sha")
+
+
+RUNS = [run("lidar", 0, 0.50, car=0.8), run("lidar", 1, 0.54, car=0.6),
+        run("PyFu", 0, 0.60, car=0.9, road=0.5), run("PyFu", 1, 0.58, car=0.7, road=0.7),
+        run("LF", 0, 0.51), run("PyFu", 2, 0.99)]
+
+
+def test_spread_is_the_mean_and_sample_standard_deviation() -> None:
+    assert Spread.of([1.0, 3.0]) == Spread(2.0, 2 ** 0.5, 2)
+    assert Spread.of([4.0]) == Spread(4.0, 0.0, 1)
+    assert Spread(12.345, 0.05, 2).text() == "12.3 ± 0.1"
+
+
+def test_rows_hold_percent_means_and_paired_deltas_over_the_chosen_seeds() -> None:
+    lidar, pyfu, late = summarize(RUNS, ["lidar", "PyFu", "LF"], [0, 1], ["car", "road"])
+    assert lidar.variant == "lidar" and lidar.delta is None
+    assert lidar.miou.mean == pytest.approx(52.0) and lidar.miou.std == pytest.approx(2 * 2 ** 0.5)
+    assert pyfu.miou.mean == pytest.approx(59.0) and pyfu.miou.n == 2  # seed 2 is not chosen
+    assert pyfu.delta.mean == pytest.approx(7.0) and pyfu.delta.std == pytest.approx(3 * 2 ** 0.5)  # +10, +4
+    assert late.miou.n == 1 and late.delta == Spread(pytest.approx(1.0), 0.0, 1)
+    assert set(lidar.per_class) == {"car"} and lidar.per_class["car"].mean == pytest.approx(70.0)
+    assert pyfu.per_class["road"].mean == pytest.approx(60.0) and late.per_class == {}
+
+
+def test_a_variant_without_a_run_is_left_out_and_one_without_a_reference_pair_has_no_delta() -> None:
+    rows = summarize([run("PyFu", 3, 0.5), run("lidar", 0, 0.4)], ["lidar", "PyFu", "absent"], [0, 3], [])
+    assert [r.variant for r in rows] == ["lidar", "PyFu"] and rows[1].delta is None
+
+
+def test_a_delta_beats_its_spread_only_with_two_pairs_and_a_mean_beyond_one_std() -> None:
+    assert Row("v", Spread(1, 0, 2), Spread(3.0, 1.0, 2)).delta_beats_spread is True
+    assert Row("v", Spread(1, 0, 2), Spread(-3.0, 1.0, 2)).delta_beats_spread is True
+    assert Row("v", Spread(1, 0, 2), Spread(1.0, 1.0, 2)).delta_beats_spread is False  # equal: not beyond
+    assert Row("v", Spread(1, 0, 1), Spread(3.0, 0.0, 1)).delta_beats_spread is None
+    assert Row("v", Spread(1, 0, 1), None).delta_beats_spread is None
+
+
+def test_the_markdown_table_exactly() -> None:
+    rows = summarize(RUNS, ["lidar", "PyFu", "LF"], [0, 1], ["road", "car", "sky"])
+    assert format_table("tiny", rows, ["road", "car", "sky"], [0, 1]) == "\n".join([
+        "# tiny", "",
+        "mIoU (%) per point after kNN, overlap field of view, validation split; mean ± std over seeds 0, 1. "
+        "Δ: paired per-seed difference to **lidar** (mean ± std).", "",
+        "| variant | seeds | mIoU | Δ vs first | Δ beyond its spread |", "|---|---:|---:|---:|:---:|",
+        "| lidar | 2 | 52.0 ± 2.8 | – | – |",
+        "| PyFu | 2 | 59.0 ± 1.4 | +7.0 ± 4.2 | yes |",
+        "| LF | 1 | 51.0 ± 0.0 | +1.0 ± 0.0 | – |", "",
+        "IoU (%) of the classes the camera separates (mean ± std over seeds):", "",
+        "| variant | road | car |", "|---|---:|---:|",
+        "| lidar | – | 70.0 ± 14.1 |",
+        "| PyFu | 60.0 ± 14.1 | 80.0 ± 14.1 |",
+        "| LF | – | – |", ""])
+
+
+def test_a_table_without_per_class_values_ends_after_the_miou_rows() -> None:
+    rows = summarize([run("a", 0, 0.5)], ["a"], [0], ["car"])
+    table = format_table("t", rows, ["car"], [0])
+    assert table.endswith("| a | 1 | 50.0 ± 0.0 | – | – |\n") and "IoU (%) of the classes" not in table
+
+
+def test_the_picture_is_written_and_no_rows_write_none(tmp_path) -> None:
+    rows = summarize(RUNS, ["lidar", "PyFu"], [0, 1], [])
+    path = plot_study("tiny", rows, RUNS, [0, 1], tmp_path / "study.png")
+    assert path == tmp_path / "study.png" and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot_study("tiny", [], RUNS, [0], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
