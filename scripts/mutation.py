@@ -184,7 +184,8 @@ TARGETS: dict[str, Target] = {
     "study_runner": Target("pyfu_registry/study/runner.py", ("tests/test_study_run.py",)),
     # Each test starts a local Ray cluster: minutes per mutant (run it overnight).
     "study_ray": Target("pyfu_registry/study/ray_executor.py", ("tests/test_study_ray.py",)),
-    "export": Target("pyfu_registry/export.py", ("tests/test_export_onnx.py", "tests/test_guarded_writes.py::test_export_*")),
+    "export": Target("pyfu_registry/export.py", ("tests/test_unit_export.py", "tests/test_export_onnx.py",
+                                                 "tests/test_guarded_writes.py::test_export_*")),
     "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
