@@ -10,4 +10,8 @@ bash scripts/setup.sh test export
 workers=$(.venv/bin/python -c 'import os; print(max(1, min(4, len(os.sched_getaffinity(0)))))')
 # One torch thread per worker: the workers already fill the cores (more threads would only wait).
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
+# Byte-code caches on: the suite starts dozens of Python processes (workers, torchrun ranks, the
+# CLI), and with PYTHONDONTWRITEBYTECODE set (as on the project's CI machine) each one compiled
+# torch's sources and pytest rewrote every test module again: `import torch` took 4.5 s, 2 s cached.
+unset PYTHONDONTWRITEBYTECODE
 exec .venv/bin/python -m pytest -q -n "$workers" --dist loadfile --no-loadscope-reorder "$@"

@@ -39,11 +39,15 @@ def test_a_distribution_selects_its_plugins_in_any_spelling_and_nothing_else() -
     assert selection.broken == ()
 
 
-def test_a_distribution_with_only_a_broken_entry_point_reports_it() -> None:
+def test_a_distribution_with_only_broken_entry_points_reports_each() -> None:
+    def explode() -> list[type]:
+        raise RuntimeError("boom")
+
     registry = _registry()
+    registry.register_module(plugin_module("m_y", hook=explode), source("y", "gamma", "3.0"))
     selection = select_plugins(registry, "GAMMA")
-    assert selection.plugins == () and selection.broken == tuple(registry.broken)
-    assert [str(b) for b in select_plugins(registry, "all").broken] == [str(b) for b in registry.broken]
+    assert selection.plugins == () and selection.broken == tuple(registry.broken) and len(selection.broken) == 2
+    assert select_plugins(registry, "all").broken == tuple(registry.broken)
 
 
 def test_all_selects_every_plugin_and_a_plugin_name_every_distribution_of_it() -> None:
