@@ -69,7 +69,7 @@ QUICK_LEAVES_OUT = (
     "tests/test_thirdparty_plugin.py::test_check_plugin_cli_on_the_installed_package",  # test_conformance's
     "tests/test_cli_startup.py::test_a_command_that_needs_the_registry_still_loads_it",
     "tests/test_timm_backbones.py::test_demo_timm_recipe_trains_a_few_iterations",  # timm conformance stays
-    "tests/test_locks.py::test_sigkilled_pyfu_train_leaves_a_lock_the_next_run_takes_over",  # the sigterm run
+    "tests/test_extras.py::test_export_without_the_extra_exits_2_with_the_install_line[onnx]",  # unit: export
     "tests/test_guarded_writes.py::test_predict_with_pictures_on_a_full_disk_exits_2_naming_the_file",
     "tests/test_weak_spots_training.py::test_resume_in_the_middle_of_an_epoch_matches_an_uninterrupted_run",
     "tests/test_paper_backbones.py::test_efficientps_full_size_spec_and_params",  # pspnet's stays

@@ -123,3 +123,19 @@ def test_a_write_goes_through_a_temporary_beside_the_file_into_new_folders(tmp_p
     assert os.path.basename(source).startswith(".specs.json.") and source.endswith(".tmp")
     text = (folder / "specs.json").read_text()
     assert text.index('{\\"a\\":1}') < text.index('{\\"z\\":1}')  # the file's keys sorted
+
+
+def test_a_failed_rename_leaves_no_temporary_and_the_cache_unchanged(tmp_path, monkeypatch) -> None:
+    import os
+
+    monkeypatch.setenv(CACHE_ENV, str(tmp_path))
+    cache = SpecCache("specs")
+    cache.put({"a": 1}, 1)
+    before = (tmp_path / "specs.json").read_text()
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", full_disk)
+    cache.put({"b": 1}, 2)  # skipped silently: validation still works, only slower
+    assert (tmp_path / "specs.json").read_text() == before and sorted(p.name for p in tmp_path.iterdir()) == ["specs.json"]

@@ -81,3 +81,16 @@ def test_a_stage_index_past_the_last_is_refused(tmp_path: Path) -> None:
     for stage in (count, -1, "nowhere"):
         with pytest.raises(FingerprintError, match="is not in the recipe's train.stages"):
             stage_fingerprint(recipe, stage, {})
+
+
+def test_geometry_changes_tell_an_absent_path_from_a_none_value() -> None:
+    from pyfu_registry import load_recipe
+    from pyfu_registry.train.fingerprint import geometry_changes
+
+    recipes = Path(__file__).resolve().parent.parent / "recipes"
+    lidar_only = load_recipe(recipes / "demo_lidar_only.yaml")  # model.camera_backbone: None
+    recorded = lidar_only.model_dump(mode="json")
+    del recorded["model"]["camera_backbone"]
+    recorded["model"]["retired"] = None  # a key this version no longer has
+    assert geometry_changes(recorded, lidar_only, "fusion") == [("model.camera_backbone", ABSENT, None),
+                                                                ("model.retired", None, ABSENT)]

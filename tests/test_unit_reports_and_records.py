@@ -112,3 +112,16 @@ def test_a_file_that_is_not_a_study_record_is_refused_naming_it(tmp_path: Path, 
         read_runs(path)
     assert str(refused.value).startswith(f"{path} is not a study record (")
     assert str(refused.value).endswith("); move it away or choose another --out")
+
+
+def test_a_record_without_runs_has_none_and_an_unwritable_one_is_named_as_the_study_file(
+        tmp_path: Path, read_only_folder) -> None:
+    from pyfu_registry.outputs import OutputError
+
+    empty = tmp_path / "study.json"
+    empty.write_text('{"name": "s"}')
+    assert read_runs(empty) == []
+    folder = read_only_folder()
+    with pytest.raises(OutputError) as refused:
+        StudyRecord("s", "study.yaml", [0], ["LF"], "store").write(folder / "study.json")
+    assert "study file" in str(refused.value) and str(folder / "study.json") in str(refused.value)
