@@ -127,7 +127,7 @@ TARGETS: dict[str, Target] = {
     # Issue 19: every core module, each with the tests that exercise it (hand-computed and
     # constant-model tests first; training only where the module is the engine's).
     "graph_assemble": Target("pyfu_registry/graph/assemble.py",
-                             ("tests/test_graph_wiring.py", "tests/test_paper_fidelity.py", "tests/test_guard_runtime.py::test_guards_cover_every_plugin_module_with_its_plan_spec")),
+                             ("tests/test_unit_assemble.py", "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py", "tests/test_guard_runtime.py::test_guards_cover_every_plugin_module_with_its_plan_spec")),
     "graph_guard": Target("pyfu_registry/graph/guard.py",
                           ("tests/test_guard_runtime.py::test_first_mode_checks_once_per_input_size",
                            "tests/test_guard_runtime.py::test_always_mode_checks_every_call",

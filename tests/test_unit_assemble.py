@@ -1,0 +1,80 @@
+"""The assembler's loading of the local weights a recipe names, by hand: a backbone's own
+checkpoint (any layout: its keys, or a stage checkpoint's under a prefix), the whole model's
+(strictly: a partial file is refused before anything is touched), the log line that names
+each, and the registry a model is built from."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import pytest
+import torch
+
+from pyfu_registry.errors import PluginError, RecipeError
+from pyfu_registry.graph.assemble import build_model
+from pyfu_registry.recipe.loader import load_recipe
+from pyfu_registry.registry import Registry
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+
+
+def _recipe(*sets: str):
+    return load_recipe(RECIPES / "demo_cpu.yaml", list(sets))
+
+
+def _same(a: torch.nn.Module, b: torch.nn.Module) -> bool:
+    return all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_a_backbone_checkpoint_of_its_own_keys_is_loaded_and_logged(tmp_path: Path, caplog) -> None:
+    torch.manual_seed(1)
+    source = build_model(_recipe())
+    torch.save(source.lidar_backbone.state_dict(), tmp_path / "lidar.pt")
+    torch.save({"model": source.camera_backbone.state_dict()}, tmp_path / "camera.pt")
+    torch.manual_seed(2)
+    with caplog.at_level(logging.INFO, logger="pyfu_registry.graph.assemble"):
+        model = build_model(_recipe(f"model.lidar_backbone.checkpoint={tmp_path / 'lidar.pt'}",
+                                    f"model.camera_backbone.checkpoint={tmp_path / 'camera.pt'}"))
+    assert _same(model.lidar_backbone, source.lidar_backbone) and _same(model.camera_backbone, source.camera_backbone)
+    assert not _same(model.fusion_network, source.fusion_network)  # nothing named for it: its own start
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages[0].startswith(f"loaded lidar backbone weights from {tmp_path / 'lidar.pt'}\n")
+    assert messages[1].startswith(f"loaded camera backbone weights from {tmp_path / 'camera.pt'}\n")
+
+
+def test_a_stage_checkpoint_given_as_a_backbones_is_read_under_its_prefix(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    source = build_model(_recipe())
+    torch.save({"model": source.state_dict()}, tmp_path / "stage.pt")  # lidar_backbone.* and the rest
+    torch.manual_seed(2)
+    model = build_model(_recipe(f"model.lidar_backbone.checkpoint={tmp_path / 'stage.pt'}"))
+    assert _same(model.lidar_backbone, source.lidar_backbone)
+
+
+def test_the_whole_models_checkpoint_is_loaded_strictly(tmp_path: Path, caplog) -> None:
+    torch.manual_seed(1)
+    source = build_model(_recipe())
+    torch.save({"model": source.state_dict()}, tmp_path / "model.pt")
+    torch.manual_seed(2)
+    with caplog.at_level(logging.INFO, logger="pyfu_registry.graph.assemble"):
+        model = build_model(_recipe(f"model.checkpoint={tmp_path / 'model.pt'}"))
+    assert _same(model, source)
+    assert caplog.records[-1].getMessage().startswith(f"loaded model weights from {tmp_path / 'model.pt'}\n")
+    partial = {k: v for k, v in source.state_dict().items() if not k.startswith("fusion_network.classifier")}
+    torch.save({"model": partial}, tmp_path / "partial.pt")
+    with pytest.raises(PluginError, match=r"do not fit PyFuModel strictly"):
+        build_model(_recipe(f"model.checkpoint={tmp_path / 'partial.pt'}"))
+    lidar_only = {f"lidar_backbone.{k}": v for k, v in source.lidar_backbone.state_dict().items()}
+    torch.save(lidar_only, tmp_path / "lidar_only.pt")  # auto would find these under no prefix; strict pyfu keys not
+    with pytest.raises(PluginError, match="strictly"):
+        build_model(_recipe(f"model.checkpoint={tmp_path / 'lidar_only.pt'}"))
+    nested = {f"net.{k}": v for k, v in source.state_dict().items()}  # a backbone's lookup would find it under net.
+    torch.save(nested, tmp_path / "nested.pt")
+    with pytest.raises(PluginError, match="strictly"):
+        build_model(_recipe(f"model.checkpoint={tmp_path / 'nested.pt'}"))
+
+
+def test_a_model_is_built_from_the_registry_it_is_given() -> None:
+    with pytest.raises(RecipeError, match="no lidar_backbone named 'small_rv'"):
+        build_model(_recipe(), Registry(frozenset()))
