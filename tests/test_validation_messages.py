@@ -1,0 +1,121 @@
+"""Every problem static validation reports, exactly (path, message, hint, where it was set), one
+row per check: the crop, the class counts, plugin names of the wrong kind, parameters, missing and
+superfluous modules, the pyramid levels' grids and count, the neck's widths, the late fusion's
+grid, the stages, loggers and precision. A check that no longer runs, or runs for one level only,
+loses its row."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from pyfu_registry.errors import RecipeError
+from pyfu_registry.graph import validate_recipe
+from pyfu_registry.recipe.loader import load_recipe
+
+RECIPES = Path(__file__).resolve().parent.parent / "recipes"
+LEVELS4 = ("model.fusion.levels=[{grid_stride: [1, 1], block: {name: brb_bb}}, {grid_stride: [2, 8], block: {name: "
+           "brb_bb}}, {grid_stride: [4, 16], block: {name: brb_bb}}, {grid_stride: [8, 32], block: {name: brb_bb}}]")
+STAGES = "train.stages=[{name: lidar, iterations: 1}, {name: camera, iterations: 1}, {name: fusion, iterations: 1}]"
+
+CASES = [
+    ("demo_cpu.yaml", ["data.overlap.top=30"], [
+        "data.overlap: overlap crop 20x118 at (30, 197) does not fit the 32x512 range image (data.range_image) "
+        "(set in --set data.overlap.top=30)"]),
+    ("demo_cpu.yaml", ["model.num_classes=5"], [
+        "model.num_classes: 5 classes, but data set 'synthetic' (data.dataset) has 20 (ignore class included) "
+        "(set in --set model.num_classes=5)",
+        "model.num_classes: the camera backbone would predict 5 classes, but the camera stage trains on the camera "
+        "labels of data set 'synthetic', which have 20 (ignore class included) (set in --set model.num_classes=5)\n"
+        "  hint: set model.camera_backbone.num_classes: 20"]),
+    ("demo_cpu.yaml", ["model.lidar_backbone.name=irb"], [
+        "model.lidar_backbone.name: no lidar_backbone named 'irb'; registered: efficientps_rv, small_rv, timm_rv "
+        "(set in --set model.lidar_backbone.name=irb)\n  hint: 'irb' is a fusion_block, not a lidar_backbone"]),
+    ("demo_cpu.yaml", ["model.camera_backbone.name=nosuch", "model.fusion.levels[0].block.name=nothere"], [
+        "model.camera_backbone.name: no camera_backbone named 'nosuch'; registered: efficientps, pspnet, small_camera, "
+        "timm_camera (set in --set model.camera_backbone.name=nosuch)",
+        "model.fusion.levels[0].block.name: no fusion_block named 'nothere'; registered: brb_bb, irb "
+        "(set in --set model.fusion.levels[0].block.name=nothere)"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[0].block.params.reduction=0"], [
+        "model.fusion.levels[0].block.params.reduction: Input should be greater than or equal to 1 (got 0) of plugin "
+        "pyfu-registry:brb_bb (set in --set model.fusion.levels[0].block.params.reduction=0)\n"
+        "  hint: see `pyfu plugins show brb_bb` for its options"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[2].block.params.reductio=2"], [
+        "model.fusion.levels[2].block.params.reductio: unknown option of plugin pyfu-registry:brb_bb; did you mean "
+        "'reduction'? (set in --set model.fusion.levels[2].block.params.reductio=2)\n"
+        "  hint: see `pyfu plugins show brb_bb` for its options"]),
+    ("demo_cpu.yaml", ["model.camera_backbone=null"], [
+        "model.camera_backbone: missing: model.fusion and model.late_fusion fuse camera features "
+        "(set in --set model.camera_backbone=null)\n"
+        "  hint: name a camera backbone, or remove model.fusion / model.late_fusion for a lidar-only model",
+        "train.stages[1]: a camera stage needs model.camera_backbone"]),
+    ("demo_cpu.yaml", ["model.head=null"], [
+        "model.head: missing: the Pyramid Fusion Backbone (model.fusion) needs a head (set in --set model.head=null)\n"
+        "  hint: use head: {name: pyramid_fusion} or {name: lidar_semantic}"]),
+    ("demo_cpu.yaml", ["model.fusion=null"], [
+        "model.head: a head aggregates the Pyramid Fusion Backbone's levels, but model.fusion is absent"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[0].grid_stride=[4,16]"], [
+        "model.fusion.levels[0].grid_stride: output grid stride [4, 16] is coarser than the lidar tap "
+        "model.lidar_backbone pyramid[0] (32ch@2x8) (set in --set model.fusion.levels[0].grid_stride=[4,16])\n"
+        "  hint: fusion modules upsample lidar features; use a grid stride <= the tap's stride per axis",
+        "model.fusion.levels[1].grid_stride: grid stride [2, 8] must be a multiple (per axis) of level 0's [4, 16]: "
+        "levels go from fine to coarse for the two-way aggregation"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[2].grid_stride=[8,64]"], [
+        "model.fusion.levels[2].grid_stride: output grid stride [8, 64] is coarser than the lidar tap "
+        "model.lidar_backbone pyramid[2] (64ch@8x32) (set in --set model.fusion.levels[2].grid_stride=[8,64])\n"
+        "  hint: fusion modules upsample lidar features; use a grid stride <= the tap's stride per axis"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[2].grid_stride=[3,16]"], [
+        "model.fusion.levels[2].grid_stride: grid stride [3, 16] must be a multiple (per axis) of level 1's [2, 8]: "
+        "levels go from fine to coarse for the two-way aggregation (set in --set model.fusion.levels[2].grid_stride=[3,16])"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[2].grid_stride=[2,4]"], [
+        "model.fusion.levels[2].grid_stride: grid stride [2, 4] must be a multiple (per axis) of level 1's [2, 8]: "
+        "levels go from fine to coarse for the two-way aggregation (set in --set model.fusion.levels[2].grid_stride=[2,4])"]),
+    ("demo_cpu.yaml", [LEVELS4], [
+        f"model.fusion.levels: 4 levels, but model.lidar_backbone provides only 3 pyramid taps (32ch@2x8, 48ch@4x16, "
+        f"64ch@8x32) (set in --set {LEVELS4})",
+        f"model.fusion.levels: 4 levels, but model.camera_backbone provides only 3 pyramid taps (24ch@4x4, 32ch@8x8, "
+        f"48ch@16x16) (set in --set {LEVELS4})"]),
+    ("demo_cpu.yaml", ["model.fusion.levels=[]"], [
+        "model.fusion.levels: the Pyramid Fusion Backbone needs at least one level (set in --set model.fusion.levels=[])"]),
+    ("demo_cpu.yaml", ["model.head.params.dpc_levels=9"], [
+        "model.head: pyfu-registry:pyramid_fusion refuses its input HeadInput(pyramid=(FeatureSpec(channels=24, "
+        "stride=(1, 1)), FeatureSpec(channels=24, stride=(2, 8)), FeatureSpec(channels=24, stride=(4, 16)))): "
+        "dpc_levels=9 but the pyramid has 3 level(s) (set in --set model.head.params.dpc_levels=9)"]),
+    ("demo_pfb.yaml", ["model.late_fusion={block: {name: brb_bb}}"], [
+        "model.late_fusion: is configured, but head pyfu-registry:lidar_semantic does not request late fusion "
+        "(set in --set model.late_fusion={block: {name: brb_bb}})\n  hint: remove model.late_fusion (set it to null)"]),
+    ("demo_cpu.yaml", ["model.late_fusion.grid_stride=[1,1]"], [
+        "model.late_fusion.grid_stride: is used only for late fusion alone: with model.fusion the late-fusion modules "
+        "work on the finest PFB level's grid (set in --set model.late_fusion.grid_stride=[1,1])\n"
+        "  hint: remove model.late_fusion.grid_stride, or set model.fusion.levels[0].grid_stride"]),
+    ("demo_cpu.yaml", ["model.fusion.neck.laterals=false", "model.fusion.channels=null"], [
+        "model.fusion.neck: without laterals the fused levels enter the two-way FPN as they are, so they need one width "
+        "equal to neck.channels 24; got level 0: 48, level 1: 72, level 2: 96 (set in --set model.fusion.neck.laterals=false)\n"
+        "  hint: set model.fusion.neck.laterals: true, or a fixed width model.fusion.channels"]),
+    ("demo_cpu.yaml", ["model.lidar_backbone.num_classes=7"], [
+        "model.lidar_backbone.num_classes: 7 classes, but the lidar backbone trains on the point labels' 20 "
+        "(model.num_classes) (set in --set model.lidar_backbone.num_classes=7)\n"
+        "  hint: remove it (the lidar backbone always uses model.num_classes) or make the two equal"]),
+    ("demo_cpu.yaml", ["model.camera_backbone.num_classes=7"], [
+        "model.camera_backbone.num_classes: the camera backbone would predict 7 classes, but the camera stage trains "
+        "on the camera labels of data set 'synthetic', which have 20 (ignore class included) "
+        "(set in --set model.camera_backbone.num_classes=7)\n  hint: set model.camera_backbone.num_classes: 20"]),
+    ("demo_lidar_only.yaml", [STAGES], [
+        f"train.stages[1]: a camera stage needs model.camera_backbone (set in --set {STAGES})",
+        f"train.stages[2]: a fusion stage needs model.fusion or model.late_fusion (this recipe is lidar-only) "
+        f"(set in --set {STAGES})"]),
+    ("demo_cpu.yaml", ["train.loggers=[{name: nosuch}]"], [
+        "train.loggers[0].name: no logger named 'nosuch'; registered: mlflow, tensorboard "
+        "(set in --set train.loggers=[{name: nosuch}])"]),
+    ("demo_cpu.yaml", ["train.precision=fp16", "train.device=cpu"], [
+        "train.precision: fp16 needs a CUDA device (autocast + gradient scaler), but train.device is cpu "
+        "(set in --set train.precision=fp16)\n  hint: use bf16 or fp32 on the CPU"]),
+]
+
+
+@pytest.mark.parametrize("recipe, sets, problems", CASES, ids=[" ".join(c[1])[:60] for c in CASES])
+def test_each_problem_is_reported_exactly(recipe, sets, problems) -> None:
+    with pytest.raises(RecipeError) as refused:
+        validate_recipe(load_recipe(RECIPES / recipe, sets))
+    assert [str(p) for p in refused.value.problems] == problems
