@@ -82,8 +82,42 @@ def test_sizes_follow_each_grid_and_the_classifier_covers_the_crop() -> None:
     assert summary["recipe"] == load_recipe(RECIPES / "demo_cpu.yaml").name
 
 
-def test_the_summary_builds_nothing_in_memory() -> None:
-    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml"))
+def _port(channels: int, stride: tuple[int, int], size: tuple[int, int]) -> dict:
+    return {"channels": channels, "stride": list(stride), "size": list(size)}
+
+
+# demo_cpu.yaml's graph: range view 32 x 512, camera 96 x 320, crop 20 x 118; PFB grids (1,1), (2,8),
+# (4,16) at widths 48, 72, 96 (model.fusion.width x the concatenation), neck and head at 24.
+NODES = [
+    ("lidar_backbone", "model.lidar_backbone", "pyfu-registry:small_rv", "range", {
+        "pyramid[0]": _port(32, (2, 8), (16, 64)), "pyramid[1]": _port(48, (4, 16), (8, 32)),
+        "pyramid[2]": _port(64, (8, 32), (4, 16)), "final": _port(24, (2, 8), (16, 64)),
+        "logits": _port(20, (1, 1), (32, 512))}),
+    ("camera_backbone", "model.camera_backbone", "pyfu-registry:small_camera", "camera", {
+        "pyramid[0]": _port(24, (4, 4), (24, 80)), "pyramid[1]": _port(32, (8, 8), (12, 40)),
+        "pyramid[2]": _port(48, (16, 16), (6, 20)), "final": _port(24, (4, 4), (24, 80)),
+        "logits": _port(20, (1, 1), (96, 320))}),
+    ("pfb.level0", "model.fusion.levels[0]", "pyfu-registry:brb_bb", "crop", {"fused": _port(48, (1, 1), (20, 118))}),
+    ("pfb.level1", "model.fusion.levels[1]", "pyfu-registry:brb_bb", "crop", {"fused": _port(72, (2, 8), (10, 15))}),
+    ("pfb.level2", "model.fusion.levels[2]", "pyfu-registry:brb_bb", "crop", {"fused": _port(96, (4, 16), (5, 8))}),
+    ("pfb.aggregation", "model.fusion.neck", None, "crop", {
+        "level0": _port(24, (1, 1), (20, 118)), "level1": _port(24, (2, 8), (10, 15)),
+        "level2": _port(24, (4, 16), (5, 8))}),
+    ("head", "model.head", "pyfu-registry:pyramid_fusion", "crop", {"features": _port(24, (1, 1), (20, 118))}),
+    ("late_fusion.decoders", "model.late_fusion", "pyfu-registry:brb_bb", "crop", {"fused": _port(36, (1, 1), (20, 118))}),
+    ("late_fusion.pyramid", "model.late_fusion", "pyfu-registry:brb_bb", "crop", {"fused": _port(45, (1, 1), (20, 118))}),
+    ("classifier", "model", None, "crop", {"logits": _port(20, (1, 1), (20, 118))}),
+]
+
+
+def test_every_node_of_the_full_model_with_its_recipe_path_plugin_grid_and_ports() -> None:
+    _, summary = _summary("demo_cpu.yaml")
+    assert [(n["name"], n["recipe_path"], n["plugin"], n["grid"], n["outputs"]) for n in summary["nodes"]] == NODES
+
+
+def test_the_summary_loads_no_weights_and_builds_nothing_in_memory(tmp_path: Path) -> None:
+    (tmp_path / "not_weights.pt").write_bytes(b"not a checkpoint")
+    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [f"model.checkpoint={tmp_path / 'not_weights.pt'}"]))
     before = torch.empty(0).device
-    graph_summary(plan)
+    assert graph_summary(plan)["parameters"] == _summary("demo_cpu.yaml")[1]["parameters"]  # the file is never read
     assert torch.empty(0).device == before  # the meta device stays inside the summary

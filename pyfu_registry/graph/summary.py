@@ -26,7 +26,7 @@ class Node:
     grid: str  # "range", "camera" or "crop": what the strides are relative to
     inputs: tuple[str, ...]
     outputs: dict[str, FeatureSpec]
-    module: str = ""  # attribute path of the node's module in PyFuModel (for parameter counts)
+    module: str  # attribute path of the node's module in PyFuModel (for parameter counts)
 
 
 def graph_nodes(plan: GraphPlan) -> list[Node]:
@@ -72,10 +72,8 @@ def _backbone_outputs(spec: BackboneSpec) -> dict[str, FeatureSpec]:
     return outputs
 
 
-def _count(module: torch.nn.Module) -> tuple[int, int]:
-    total = sum(p.numel() for p in module.parameters())
-    trainable = sum(p.numel() for p in module.parameters() if p.requires_grad)
-    return total, trainable
+def _count(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
 
 
 def graph_summary(plan: GraphPlan) -> dict[str, Any]:
@@ -85,15 +83,12 @@ def graph_summary(plan: GraphPlan) -> dict[str, Any]:
     grids = {"range": plan.graph_input.range_hw, "camera": plan.graph_input.camera_hw, "crop": plan.crop.size}
     nodes, edges = [], []
     for node in graph_nodes(plan):
-        params = _count(model.get_submodule(node.module))[0] if node.module else 0
         outputs = {port: {"channels": spec.channels, "stride": list(spec.stride),
                           "size": list(spec.size(grids[node.grid]))} for port, spec in node.outputs.items()}
-        if node.name == "classifier":
-            outputs["logits"]["size"] = list(plan.crop.size)
         nodes.append({"name": node.name, "recipe_path": node.path, "plugin": node.plugin, "grid": node.grid,
-                      "parameters": params, "outputs": outputs})
+                      "parameters": _count(model.get_submodule(node.module)), "outputs": outputs})
         edges += [{"from": source, "to": node.name} for source in node.inputs]
-    total = _count(model)[0]
+    total = _count(model)
     return {"recipe": plan.recipe.name, "variant": plan.variant,
             "input": {"range_image": list(plan.graph_input.range_hw), "camera_image": list(plan.graph_input.camera_hw),
                       "overlap": {"top": plan.crop.top, "left": plan.crop.left, "height": plan.crop.height,
