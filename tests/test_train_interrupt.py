@@ -72,7 +72,7 @@ def _wait_for_iteration(process: subprocess.Popen, metrics: Path, iteration: int
 
 @pytest.mark.parametrize("signals, moment", [
     pytest.param((signal.SIGINT,), MOMENTS[0], id="sigint", marks=pytest.mark.slow),
-    pytest.param((signal.SIGTERM,), MOMENTS[1], id="sigterm", marks=pytest.mark.slow),  # quick: test_locks' SIGKILL
+    pytest.param((signal.SIGTERM,), MOMENTS[1], id="sigterm"),  # the quick tier's interrupt
     pytest.param((signal.SIGINT, signal.SIGINT), MOMENTS[2], id="sigint-twice", marks=pytest.mark.slow)])
 def test_interrupt_then_resume_is_bit_identical(tiny_root, tmp_path, reference, signals, moment):
     out = tmp_path / "run"
