@@ -80,3 +80,27 @@ def test_depth_not_cost_decides_across_levels(monkeypatch) -> None:
     costs = {"a": 1, "b": 100, "c": 5}
     monkeypatch.setattr(plan, "stage_cost", lambda node, parameters=None: costs[node.key])
     assert plan.longest_first(nodes) == ["c", "a", "b"]  # b costs most but waits for a
+
+
+def test_stage_keys_are_the_fingerprints_for_the_device_type_given(tmp_path: Path) -> None:
+    from pyfu_registry.train.fingerprint import stage_fingerprint
+
+    study = load_study(write_tiny_study(tmp_path / "s", tmp_path / "data", seeds=(0,)))
+    recipe = study.variants[2].recipe(0, tmp_path / "out")
+    cpu, _ = plan_study([("PyFu", 0, recipe, "sha")], tmp_path / "store", "cpu")
+    cuda, runs = plan_study([("PyFu", 0, recipe, "sha")], tmp_path / "store", "cuda")
+    assert set(cpu).isdisjoint(cuda) and runs[0].recipe is recipe
+    assert list(cuda)[0] == stage_fingerprint(recipe, 0, {}, device_type="cuda").digest
+
+
+def test_each_model_section_is_counted_once_and_no_weights_are_read(tmp_path: Path, monkeypatch) -> None:
+    import importlib
+
+    assembler = importlib.import_module("pyfu_registry.graph.assemble")  # the package exports the function too
+    stages, _ = _plan(tmp_path)
+    built = []
+    real = assembler.assemble
+    monkeypatch.setattr(assembler, "assemble", lambda plan, load_checkpoints=True: (
+        built.append(load_checkpoints), real(plan, load_checkpoints=load_checkpoints))[1])
+    longest_first(stages)
+    assert built == [False, False, False]  # lidar only, LF and PyFu: three model sections over 8 stages
