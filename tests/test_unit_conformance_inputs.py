@@ -52,6 +52,7 @@ def test_inputs_are_sized_by_the_ceil_rule_and_a_head_gets_one_list() -> None:
 def test_the_same_seed_gives_the_same_inputs_and_another_seed_others() -> None:
     spec = default_input_spec("head")
     a, b, c = (example_inputs(spec, (20, 50), seed=s)[0] for s in (0, 0, 1))
+    assert all(torch.equal(x, y) for x, y in zip(example_inputs(spec, (20, 50))[0], a))  # seed 0 by default
     assert all(torch.equal(x, y) for x, y in zip(a, b)) and not torch.equal(a[0], c[0])
     assert not torch.equal(a[0][0], a[0][1])  # the samples of a batch differ
 
