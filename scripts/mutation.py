@@ -189,7 +189,7 @@ TARGETS: dict[str, Target] = {
     "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
-                       ("tests/test_data_datasets.py", "tests/test_transforms.py", "tests/test_data_kitti_semantic.py")),
+                       ("tests/test_unit_datasets.py", "tests/test_data_datasets.py", "tests/test_transforms.py", "tests/test_data_kitti_semantic.py")),
     "irb": Target("plugins/fusion/irb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
     "brb_bb": Target("plugins/fusion/brb_bb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
     "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
