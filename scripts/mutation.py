@@ -180,7 +180,7 @@ TARGETS: dict[str, Target] = {
     "study_schema": Target("pyfu_registry/study/schema.py", ("tests/test_study_schema.py",)),
     "study_records": Target("pyfu_registry/study/records.py",
                             ("tests/test_unit_reports_and_records.py", "tests/test_study_run.py")),
-    "study_report": Target("pyfu_registry/study/report.py", ("tests/test_unit_study_report.py", "tests/test_study_run.py")),
+    "study_report": Target("pyfu_registry/study/report.py", ("tests/test_unit_study_report.py",)),
     "study_runner": Target("pyfu_registry/study/runner.py", ("tests/test_study_run.py",)),
     # Each test starts a local Ray cluster: minutes per mutant (run it overnight).
     "study_ray": Target("pyfu_registry/study/ray_executor.py", ("tests/test_study_ray.py",)),

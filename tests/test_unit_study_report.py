@@ -77,3 +77,44 @@ def test_the_picture_is_written_and_no_rows_write_none(tmp_path) -> None:
     path = plot_study("tiny", rows, RUNS, [0, 1], tmp_path / "study.png")
     assert path == tmp_path / "study.png" and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert plot_study("tiny", [], RUNS, [0], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_the_picture_shows_each_variants_mean_spread_and_seeds(monkeypatch, tmp_path) -> None:
+    import pyfu_registry.outputs as outputs
+
+    kept = {}
+
+    def keep(fig, path, what, **options):
+        kept.update(fig=fig, path=path, what=what, options=options)
+        return path
+
+    monkeypatch.setattr(outputs, "save_figure", keep)
+    rows = summarize(RUNS, ["lidar", "PyFu"], [0, 1], [])
+    assert plot_study("tiny", rows, RUNS, [0, 1], tmp_path / "s.png") == tmp_path / "s.png"
+    fig, ax = kept["fig"], kept["fig"].axes[0]
+    assert kept["what"] == "study picture" and kept["options"] == {"dpi": 110}
+    assert list(fig.get_size_inches()) == pytest.approx([1.6 * 2 + 2.5, 4.2])
+    bars = ax.patches
+    assert [b.get_height() for b in bars] == pytest.approx([52.0, 59.0]) and [b.get_x() + b.get_width() / 2
+                                                                             for b in bars] == pytest.approx([0, 1])
+    assert all(b.get_facecolor()[3] == pytest.approx(0.75) for b in bars)
+    errors = [c for c in ax.containers if hasattr(c, "errorbar") and c.errorbar is not None][0].errorbar
+    (caps, lines) = errors.lines[1], errors.lines[2]
+    segments = lines[0].get_segments()
+    assert [tuple(s[:, 1]) for s in segments] == [pytest.approx((52 - 2 * 2 ** 0.5, 52 + 2 * 2 ** 0.5)),
+                                                 pytest.approx((59 - 2 ** 0.5, 59 + 2 ** 0.5))]
+    assert caps and caps[0].get_markersize() == 12  # capsize 6: caps are drawn twice as wide
+    dots = [line for line in ax.lines if line.get_marker() == "o"]
+    assert [list(d.get_ydata()) for d in dots] == [pytest.approx([50.0, 54.0]), pytest.approx([60.0, 58.0])]
+    assert [list(d.get_xdata()) for d in dots] == [[0, 0], [1, 1]] and dots[0].get_markersize() == 4
+    assert [t.get_text() for t in ax.get_xticklabels()] == ["lidar", "PyFu"]
+    assert ax.get_xticklabels()[0].get_rotation() == 15 and ax.get_xticklabels()[0].get_ha() == "right"
+    assert ax.get_ylabel() == "mIoU (%), points, overlap FoV" and ax.get_title() == "tiny: 2 seed(s)"
+    assert sorted(t.get_text() for t in ax.get_legend().get_texts()) == ["mean ± std over seeds", "single seeds"]
+    assert ax.get_ylim()[0] == pytest.approx(52 - 2 * 2 ** 0.5 - 5)  # 5 below the lowest mean - std
+    low = summarize([run("a", 0, 0.02), run("a", 1, 0.03)], ["a"], [0, 1], [])
+    plot_study("low", low, [run("a", 0, 0.02), run("a", 1, 0.03)], [0, 1], tmp_path / "l.png")
+    assert kept["fig"].axes[0].get_ylim()[0] == 0.0  # never below 0
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
