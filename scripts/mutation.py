@@ -59,7 +59,8 @@ class Target:
 
     @property
     def module(self) -> str:
-        return self.package_source.removesuffix(".py").replace("/", ".")
+        """The dotted module name mutmut puts in front of its mutants (a package's ``__init__`` is the package)."""
+        return self.package_source.removesuffix(".py").removesuffix("/__init__").replace("/", ".")
 
     def mutant_patterns(self) -> list[str]:
         """mutmut name patterns (fnmatch) of the mutants to run; methods are named ``xǁClassǁmethod``,

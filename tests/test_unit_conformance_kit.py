@@ -78,8 +78,13 @@ class Session(LoggerSession):
         self.seen.append(("metrics", step, dict(metrics)))
 
     def log_artefacts(self, artefacts: LogArtefacts) -> None:
+        import matplotlib.image
+
         self.seen.append(("artefacts", [p.name for p in artefacts.files], artefacts.checkpoint.name,
                           all(p.is_file() for p in artefacts.files), dict(artefacts.summary)))
+        curves, log = artefacts.files
+        pixels = matplotlib.image.imread(curves)
+        Recording.contents = (log.read_text(encoding="utf-8"), pixels.shape, float(pixels[..., :3].std()) > 0.1)
 
     def close(self) -> None:
         self.seen.append(("close",))
@@ -90,8 +95,10 @@ class Recording(Logger[PluginParams]):
     summary = "records"
     seen: list = []
     runs: list[LogRun] = []
+    contents: tuple = ()
 
     def start(self, params, run: LogRun) -> LoggerSession:
+        assert isinstance(params, PluginParams), params  # the parsed parameters
         self.runs.append(run)
         self.seen.append(("start", run.stage, run.max_iterations, run.stage_dir.is_dir(),
                           run.stage_dir.parent.parent == run.run_dir))
@@ -113,7 +120,11 @@ def test_the_logger_checks_run_a_whole_session_and_one_closed_early() -> None:
     assert Recording.seen[7:] == [("start", "lidar", 3, True, True), ("metrics", 1, {"train/loss": 1.0}), ("close",)]
     run = Recording.runs[0]
     assert (run.recipe_name, run.fingerprint, run.start_iteration, run.world_size) == ("conformance", "0" * 64, 0, 1)
-    assert run.params["train.seed"] == 0 and run.recipe_yaml == "name: conformance\n"
+    assert run.stage_dir == run.run_dir / "stages" / "lidar" and run.recipe_yaml == "name: conformance\n"
+    assert run.params == {"train.seed": 0, "train.stages.0.optimizer.lr": 0.01, "model.lidar_backbone.name": "x",
+                          "data.root": None, "train.progress": False}  # every kind of value a recipe has
+    log_text, shape, varied = Recording.contents  # read while the session's folder still existed
+    assert log_text == '{"event": "end", "iteration": 3}\n' and shape[:2] == (8, 12) and varied
     assert all(not Path(r.run_dir).exists() for r in Recording.runs)  # the temporary folders are gone
 
 
