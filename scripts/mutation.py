@@ -180,7 +180,8 @@ TARGETS: dict[str, Target] = {
     "study_plan": Target("pyfu_registry/study/plan.py", ("tests/test_unit_study_plan.py", "tests/test_study_run.py")),
     "study_schema": Target("pyfu_registry/study/schema.py", ("tests/test_study_schema.py",)),
     "study_records": Target("pyfu_registry/study/records.py",
-                            ("tests/test_unit_reports_and_records.py", "tests/test_study_run.py")),
+                            ("tests/test_unit_reports_and_records.py",
+                             "tests/test_study_run.py::test_interrupted_study_continues_without_retraining")),
     "study_report": Target("pyfu_registry/study/report.py", ("tests/test_unit_study_report.py",)),
     "study_runner": Target("pyfu_registry/study/runner.py", ("tests/test_study_run.py",)),
     # Each test starts a local Ray cluster: minutes per mutant (run it overnight).
