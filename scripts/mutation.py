@@ -117,7 +117,7 @@ TARGETS: dict[str, Target] = {
                         ("projected_range", "point_in_crop")),
     # The assembled graph's wiring (issue 19): the dependency tests first, then the plan's.
     "graph_modules": Target("pyfu_registry/graph/modules.py",
-                            ("tests/test_graph_wiring.py", "tests/test_messages_and_plan.py")),
+                            ("tests/test_unit_graph_modules.py", "tests/test_graph_wiring.py", "tests/test_messages_and_plan.py")),
     "graph_validate": Target("pyfu_registry/graph/validate.py",
                              ("tests/test_validation_messages.py", "tests/test_graph_validation.py", "tests/test_recipe_holes.py",
                               "tests/test_messages_and_plan.py", "tests/test_paper_fidelity.py",
