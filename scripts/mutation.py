@@ -144,7 +144,7 @@ TARGETS: dict[str, Target] = {
     "specs": Target("pyfu_registry/specs.py",
                     ("tests/test_unit_contracts.py", "tests/test_specs_and_resample.py", "tests/test_graph_validation.py")),
     "conformance_checks": Target("pyfu_registry/conformance/checks.py",
-                                 ("tests/test_conformance.py", "tests/test_promises.py::test_the_kit_*")),
+                                 ("tests/test_unit_conformance_checks.py", "tests/test_conformance.py", "tests/test_promises.py::test_the_kit_*")),
     "conformance_inputs": Target("pyfu_registry/conformance/inputs.py",
                                  ("tests/test_unit_conformance_inputs.py", "tests/test_conformance.py")),
     "conformance_report": Target("pyfu_registry/conformance/report.py",

@@ -1,0 +1,67 @@
+"""One conformance check as a result, by hand: a broken promise, a skip and a crash each become
+the result they should (never an exception), the thread count is put back, and the helpers that
+word the messages."""
+
+from __future__ import annotations
+
+import torch
+
+from pyfu_registry.conformance import checks
+from pyfu_registry.conformance.checks import Check, CheckSkipped, PromiseBroken
+
+
+def _run(body) -> checks.CheckResult:
+    return Check("demo", "the demo promise", body, ("fusion_block",))(object())
+
+
+def test_a_kept_promise_passes_with_the_checks_message() -> None:
+    result = _run(lambda subject: "all good")
+    assert (result.name, result.passed, result.message, result.detail, result.skipped) == ("demo", True, "all good",
+                                                                                          "", False)
+    assert result.seconds >= 0
+
+
+def test_a_broken_promise_fails_with_its_words_and_a_crash_with_the_promise_and_traceback() -> None:
+    def broken(subject):
+        raise PromiseBroken("got 3 channels, expected 4")
+
+    result = _run(broken)
+    assert (result.passed, result.message, result.detail) == (False, "got 3 channels, expected 4", "")
+
+    def crash(subject):
+        raise KeyError("oops")
+
+    result = _run(crash)
+    assert not result.passed and result.message == "the demo promise: raised KeyError: 'oops'"
+    assert result.detail.startswith("Traceback") and "KeyError: 'oops'" in result.detail
+
+
+def test_a_skip_passes_and_says_why() -> None:
+    def skip(subject):
+        raise CheckSkipped("onnx is not installed")
+
+    result = _run(skip)
+    assert (result.passed, result.skipped, result.message) == (True, True, "onnx is not installed")
+
+
+def test_the_check_runs_on_one_thread_and_puts_the_count_back() -> None:
+    before = torch.get_num_threads()
+    seen = []
+
+    def body(subject):
+        seen.append(torch.get_num_threads())
+        raise RuntimeError("fails")
+
+    _run(body)
+    assert seen == [1] and torch.get_num_threads() == before
+    assert Check("x", "p", body, ("head",)).applies_to("head") and not Check("x", "p", body, ("head",)).applies_to("logger")
+
+
+def test_the_message_helpers() -> None:
+    assert checks._hw((3, 5.0)) == "3×5"
+    assert checks._max_diff(torch.tensor([1.0, 2.0]), torch.tensor([1.5, 4.0])) == 2.0
+    assert checks._max_diff(torch.zeros(0), torch.zeros(0)) == 0.0
+    assert checks._limited([f"p{i}" for i in range(8)]) == "p0; p1; p2; p3; p4; p5; … 2 more"
+    assert checks._limited(["a", "b"], most=2) == "a; b" and checks._limited(["a", "b", "c"], most=2) == "a; b; … 1 more"
+    assert checks._joined(["x", "y"]) == "x; y"
+
