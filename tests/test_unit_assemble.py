@@ -126,3 +126,15 @@ def test_a_build_that_returns_no_module_is_refused_naming_the_plugin() -> None:
         _build(plan, resolved, None, FeatureSpec(4), "crop")
     assert str(refused.value) == ("acme:listed (model.fusion.levels[0].block): build() returned list, not a "
                                   "torch.nn.Module")
+
+
+def test_a_camera_backbone_without_fusion_builds_no_fusion_network() -> None:
+    """late_fusion: null means none, also beside a camera backbone (a recipe that pretrains the
+    camera alone); before, an unasked-for IRB late-fusion module was planned and built."""
+    model = build_model(_recipe("model.fusion=null", "model.head=null", "model.late_fusion=null",
+                                "train.stages=[{name: lidar, iterations: 1}, {name: camera, iterations: 1}]"))
+    assert model.camera_backbone is not None and model.fusion_network is None and model.variant == "lidar_only"
+    late = build_model(_recipe("model.fusion=null", "model.head=null",
+                               "train.stages=[{name: lidar, iterations: 1}, {name: camera, iterations: 1}]"))
+    assert late.variant == "late_fusion" and len(late.fusion_network.late_fusion) == 1  # the recipe's own
+    assert build_model(_recipe()).variant == "pfb_pfh" and build_model(_recipe()).fusion_network.pfb.neck.resample == "nearest"

@@ -317,6 +317,8 @@ def _plan_fusion(v: _Validator, plan: GraphPlan) -> None:
                                                "request late fusion", "remove model.late_fusion (set it to null)")
             plan.classifier_input = head_features
             return
+    elif model.late_fusion is None:
+        return  # a camera backbone without fusion (its stage alone): no fusion network to plan
     _plan_late_fusion(v, plan, head_features, finest)
 
 
