@@ -121,3 +121,10 @@ def test_the_summary_loads_no_weights_and_builds_nothing_in_memory(tmp_path: Pat
     before = torch.empty(0).device
     assert graph_summary(plan)["parameters"] == _summary("demo_cpu.yaml")[1]["parameters"]  # the file is never read
     assert torch.empty(0).device == before  # the meta device stays inside the summary
+
+
+def test_late_fusion_alone_on_a_coarser_grid_shows_its_stride_and_size() -> None:
+    plan = validate_recipe(load_recipe(RECIPES / "demo_late_fusion.yaml", ["model.late_fusion.grid_stride=[2,8]"]))
+    nodes = {n["name"]: n for n in graph_summary(plan)["nodes"]}
+    assert nodes["late_fusion.decoders"]["outputs"]["fused"] == {"channels": 36, "stride": [2, 8], "size": [10, 15]}
+    assert nodes["classifier"]["outputs"]["logits"]["size"] == [20, 118]  # logits come back to the crop
