@@ -124,4 +124,4 @@ def test_a_record_without_runs_has_none_and_an_unwritable_one_is_named_as_the_st
     folder = read_only_folder()
     with pytest.raises(OutputError) as refused:
         StudyRecord("s", "study.yaml", [0], ["LF"], "store").write(folder / "study.json")
-    assert "study file" in str(refused.value) and str(folder / "study.json") in str(refused.value)
+    assert str(refused.value).startswith(f"cannot write study file {folder / 'study.json'}: ")
