@@ -118,3 +118,34 @@ def test_the_picture_shows_each_variants_mean_spread_and_seeds(monkeypatch, tmp_
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_a_missing_variant_in_the_middle_skips_only_itself_and_a_small_delta_says_no() -> None:
+    runs = [run("a", 0, 0.50), run("a", 1, 0.60), run("c", 0, 0.51), run("c", 1, 0.59)]
+    rows = summarize(runs, ["a", "b", "c"], [0, 1], [])
+    assert [r.variant for r in rows] == ["a", "c"] and rows[1].delta_beats_spread is False  # +1 and -1
+    assert "| c | 2 | 55.0 ± 5.7 | +0.0 ± 1.4 | no |" in format_table("t", rows, [], [0, 1])
+    assert format_table("empty", [], [], [0]).splitlines()[2].endswith("difference to **** (mean ± std).")
+
+
+def test_the_pictures_colours_labels_legend_place_and_lower_limit(monkeypatch, tmp_path) -> None:
+    import matplotlib.colors
+    import matplotlib.pyplot as plt
+
+    import pyfu_registry.outputs as outputs
+
+    kept = {}
+    monkeypatch.setattr(outputs, "save_figure", lambda fig, path, what, **options: kept.update(fig=fig) or path)
+    runs = [run("a", 0, 0.40), run("a", 1, 0.60), run("a", 2, 0.60), run("b", 0, 0.5), run("b", 1, 0.5),
+            run("b", 2, 0.5)]
+    rows = summarize(runs, ["a", "b"], [0, 1, 2], [])
+    plot_study("t", rows, runs, [0, 1, 2], tmp_path / "p.png")
+    ax = kept["fig"].axes[0]
+    blue = matplotlib.colors.to_rgba("tab:blue", 0.75)
+    assert all(tuple(b.get_facecolor()) == pytest.approx(blue) for b in ax.patches)
+    dots = [line for line in ax.lines if line.get_marker() == "o"]
+    assert [d.get_color() for d in dots] == ["black", "black"]
+    assert dots[0].get_label() == "single seeds" and dots[1].get_label().startswith("_")  # one legend entry
+    assert ax.get_legend()._loc == 4  # lower right
+    assert ax.get_ylim()[0] == pytest.approx(35.0)  # the lowest single seed (40) lies below mean - std (41.8)
+    plt.close("all")
