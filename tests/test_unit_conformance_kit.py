@@ -139,3 +139,20 @@ def test_a_logger_whose_start_returns_no_session_fails_both_checks_naming_what_i
     assert [r.passed for r in report.results] == [True, False, False]  # its parameters are fine
     assert all(r.message == "start() returned dict, not a pyfu_registry.interfaces.LoggerSession"
                for r in report.results[1:])
+
+
+def test_several_bad_parameters_are_named_together_with_a_suggestion() -> None:
+    info = get_registry().get("fusion_block", "irb")
+    with pytest.raises(PluginError) as refused:
+        make_subject(info, {"repeats": 0, "kernal": 3})
+    message = str(refused.value)
+    head, _, problems = message.partition(": params.")
+    assert head == "pyfu-registry:irb: invalid parameters {'repeats': 0, 'kernal': 3}"
+    assert "; params." in problems and "did you mean 'kernel'" in message
+
+
+def test_the_report_names_the_input_it_fed() -> None:
+    info = get_registry().get("fusion_block", "irb")
+    report = run_checks(info, checks=["params_schema"], sizes=[(9, 11)])
+    assert report.input == "24ch@2x4: channels 0-7 primary, 8-23 aligned secondary; expected output 16ch@2x4; input 5×3"
+    assert report.params["repeats"] == 1 and report.kind == "fusion_block"
