@@ -156,3 +156,23 @@ def test_the_report_names_the_input_it_fed() -> None:
     report = run_checks(info, checks=["params_schema"], sizes=[(9, 11)])
     assert report.input == "24ch@2x4: channels 0-7 primary, 8-23 aligned secondary; expected output 16ch@2x4; input 5×3"
     assert report.params["repeats"] == 1 and report.kind == "fusion_block"
+
+
+def test_a_plugin_without_kind_or_name_and_parameters_that_are_no_mapping() -> None:
+    from pyfu_registry.interfaces import FusionBlock, Plugin
+
+    class Bare(Plugin):  # neither a kind base nor a name
+        pass
+
+    with pytest.raises(PluginError, match="^plugin Bare has no kind; derive it from one of "):
+        make_subject(Bare)
+
+    class Nameless(FusionBlock):
+        def build(self, params, input_spec):
+            return None
+
+    assert make_subject(Nameless).label == "Nameless"
+    info = get_registry().get("fusion_block", "irb")
+    with pytest.raises(PluginError, match=r"^pyfu-registry:irb: invalid parameters \[1, 2\]: "):
+        make_subject(info, [1, 2])
+    assert make_subject(info, sizes=[(1, 1)]).sizes == ((1, 1),)  # one pixel is a size
