@@ -43,7 +43,8 @@ def test_the_model_without_camera_image_camera_backbone_or_mapping_gives_the_lid
     out = model(image, camera)  # no mapping: no fused logits, both backbones' own
     assert out.logits is None and torch.equal(out.camera_logits, camera * 3) and fusion.calls == []
     out = model(image, camera, mapping)
-    assert out.logits is not None and fusion.calls[0][2] is mapping
+    assert out.logits is not None and fusion.calls[0][2] is mapping and torch.equal(out.lidar_logits, image * 2)
+    assert model.crop == Crop(0, 0, 1, 1)
     assert torch.equal(fusion.calls[0][0].logits, image * 2) and torch.equal(fusion.calls[0][1].logits, camera * 3)
     lidar_only = PyFuModel(Backbone(2.0), None, None, Crop(0, 0, 1, 1), "lidar_only")
     out = lidar_only(image, camera, mapping)
@@ -100,8 +101,9 @@ def test_camera_features_are_sampled_through_the_mapping_bilinear_or_nearest() -
     alone = nearest(primary, camera, mapping[:, :, ::2, ::2])  # no full mapping given: the grid's own
     assert torch.equal(alone[:, 1:], sample_camera_features(camera, mapping[:, :, ::2, ::2], (2, 2), (8, 8),
                                                             "nearest"))
-    with pytest.raises(AssertionError, match="camera fusion needs the projection mapping"):
+    with pytest.raises(AssertionError) as refused:
         bilinear(primary, camera, None)
+    assert str(refused.value).splitlines()[0] == "camera fusion needs the projection mapping"
 
 
 def test_the_mapping_is_pooled_once_to_every_grid_in_order() -> None:
@@ -114,8 +116,36 @@ def test_the_mapping_is_pooled_once_to_every_grid_in_order() -> None:
     assert network.grids == ((1, 1), (2, 4)) and network.classifier.out_channels == 3
 
 
-def test_the_aggregation_without_laterals_keeps_each_levels_size() -> None:
-    neck = TwoWayAggregation(4, 2, "nearest")
-    out = neck([torch.randn(1, 4, 4, 4), torch.randn(1, 4, 2, 2)])
-    assert [tuple(t.shape) for t in out] == [(1, 4, 4, 4), (1, 4, 2, 2)] and neck.resample == "nearest"
-    assert len(neck.outputs) == 2
+def test_the_aggregation_without_laterals_resamples_as_it_is_told() -> None:
+    from pyfu_registry.layers import two_way_aggregate
+
+    torch.manual_seed(0)
+    neck = TwoWayAggregation(4, 2, "nearest").eval()
+    levels = [torch.randn(1, 4, 4, 4), torch.randn(1, 4, 2, 2)]
+    out = neck(levels)
+    assert [tuple(t.shape) for t in out] == [(1, 4, 4, 4), (1, 4, 2, 2)] and len(neck.outputs) == 2
+    assert all(torch.equal(a, b) for a, b in zip(out, two_way_aggregate(levels, levels, neck.outputs, "nearest")))
+    assert not torch.equal(out[0], two_way_aggregate(levels, levels, neck.outputs, "bilinear")[0])
+
+
+def test_every_camera_fusion_module_gets_the_full_resolution_mapping() -> None:
+    """Nearest sampling reads the containing camera cell at the full-resolution crop (the
+    authors' lookup): the stride-(1,1) mapping must reach every module, not only its pooled one."""
+    from pathlib import Path
+
+    from pyfu_registry.graph import build_model
+    from pyfu_registry.recipe.loader import load_recipe
+
+    recipe = load_recipe(Path(__file__).resolve().parent.parent / "recipes" / "demo_cpu.yaml",
+                         ["model.fusion_module.sampling=nearest"])
+    model = build_model(recipe).eval()
+    seen = []
+    modules = [*model.fusion_network.pfb.fusion_modules, *model.fusion_network.late_fusion]
+    for module in modules:
+        module.register_forward_pre_hook(lambda m, args: seen.append((m, args)))
+    mapping = torch.zeros(1, 3, 20, 118)
+    mapping[:, 2] = 1.0
+    with torch.no_grad():
+        model(torch.randn(1, 5, 32, 512), torch.randn(1, 3, 96, 320), mapping)
+    assert [m for m, _ in seen] == modules
+    assert all(len(args) == 4 and args[3] is mapping for _, args in seen)
