@@ -119,3 +119,53 @@ def test_each_problem_is_reported_exactly(recipe, sets, problems) -> None:
     with pytest.raises(RecipeError) as refused:
         validate_recipe(load_recipe(RECIPES / recipe, sets))
     assert [str(p) for p in refused.value.problems] == problems
+
+
+def test_with_a_broken_backbone_every_other_plugin_reference_is_still_checked() -> None:
+    with pytest.raises(RecipeError) as refused:
+        validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [
+            "model.lidar_backbone.name=nosuch", "model.head.name=nohead", "model.late_fusion.block.name=noblock",
+            "model.fusion.levels[1].block.name=nolevel"]))
+    assert [p.path for p in refused.value.problems] == [
+        "model.lidar_backbone.name", "model.fusion.levels[1].block.name", "model.head.name",
+        "model.late_fusion.block.name"]
+
+
+def test_a_plugin_another_distribution_shadows_is_named_qualified_in_the_hint() -> None:
+    from pyfu_plugins.fusion.brb_bb import BottleneckBasicFusion
+    from pyfu_registry.registry import Registry
+
+    from test_registry import plugin_module, source
+
+    class Shadowed(BottleneckBasicFusion):
+        pass
+
+    registry = Registry.discover(disabled=())
+    registry.register_module(plugin_module("m_acme", Shadowed), source("acme_blocks", "acme", "1.0"))
+    with pytest.raises(RecipeError) as refused:
+        validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["model.fusion.levels[0].block.name=acme:brb_bb",
+                                                                "model.fusion.levels[0].block.params.reduction=0"]),
+                        registry)
+    assert refused.value.problems[0].hint == "see `pyfu plugins show acme:brb_bb` for its options"
+
+
+def test_late_fusion_plans_in_either_order_on_the_finest_grid() -> None:
+    from pyfu_registry.recipe.paths import format_path
+    from pyfu_registry.specs import FeatureSpec
+
+    coarse = ["model.fusion.levels[0].grid_stride=[2,8]"]
+    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", coarse))
+    decoders, pyramid = plan.late
+    assert (decoders.name, pyramid.name) == ("late_fusion.decoders", "late_fusion.pyramid")
+    assert {format_path(m.path) for m in plan.late} == {"model.late_fusion"}
+    assert decoders.grid_stride == pyramid.grid_stride == (2, 8) and plan.classifier_input.stride == (2, 8)
+    assert pyramid.primary == FeatureSpec(decoders.channels, (2, 8)) and pyramid.align_channels is None
+    head_first = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [*coarse, "model.late_fusion.order=head_first"]))
+    camera, lidar = head_first.late
+    assert (camera.name, camera.primary_source, camera.secondary_source) == ("late_fusion.camera", "head",
+                                                                             "camera_backbone.final")
+    assert (lidar.name, lidar.primary_source, lidar.secondary_source) == ("late_fusion.lidar", "previous",
+                                                                          "lidar_backbone.final")
+    assert lidar.primary == FeatureSpec(camera.channels, (2, 8)) and lidar.grid_stride == (2, 8)
+    alone = validate_recipe(load_recipe(RECIPES / "demo_late_fusion.yaml"))
+    assert alone.late[0].grid_stride == (1, 1) and alone.classifier_input.stride == (1, 1)
