@@ -61,6 +61,12 @@ CASES = [
         "  hint: fusion modules upsample lidar features; use a grid stride <= the tap's stride per axis",
         "model.fusion.levels[1].grid_stride: grid stride [2, 8] must be a multiple (per axis) of level 0's [4, 16]: "
         "levels go from fine to coarse for the two-way aggregation"]),
+    ("demo_cpu.yaml", ["model.fusion.levels[0].grid_stride=[4,8]"], [
+        "model.fusion.levels[0].grid_stride: output grid stride [4, 8] is coarser than the lidar tap "
+        "model.lidar_backbone pyramid[0] (32ch@2x8) (set in --set model.fusion.levels[0].grid_stride=[4,8])\n"
+        "  hint: fusion modules upsample lidar features; use a grid stride <= the tap's stride per axis",
+        "model.fusion.levels[1].grid_stride: grid stride [2, 8] must be a multiple (per axis) of level 0's [4, 8]: "
+        "levels go from fine to coarse for the two-way aggregation"]),
     ("demo_cpu.yaml", ["model.fusion.levels[2].grid_stride=[8,64]"], [
         "model.fusion.levels[2].grid_stride: output grid stride [8, 64] is coarser than the lidar tap "
         "model.lidar_backbone pyramid[2] (64ch@8x32) (set in --set model.fusion.levels[2].grid_stride=[8,64])\n"
@@ -92,6 +98,14 @@ CASES = [
     ("demo_cpu.yaml", ["model.fusion.neck.laterals=false", "model.fusion.channels=null"], [
         "model.fusion.neck: without laterals the fused levels enter the two-way FPN as they are, so they need one width "
         "equal to neck.channels 24; got level 0: 48, level 1: 72, level 2: 96 (set in --set model.fusion.neck.laterals=false)\n"
+        "  hint: set model.fusion.neck.laterals: true, or a fixed width model.fusion.channels"]),
+    ("demo_cpu.yaml", ["model.fusion.neck.laterals=false", "model.fusion.channels=24", "model.fusion.neck.channels=16"], [
+        "model.fusion.neck: without laterals the fused levels enter the two-way FPN as they are, so they need one width "
+        "equal to neck.channels 16; got level 0: 24, level 1: 24, level 2: 24 (set in --set model.fusion.neck.channels=16)\n"
+        "  hint: set model.fusion.neck.laterals: true, or a fixed width model.fusion.channels"]),
+    ("demo_cpu.yaml", ["model.fusion.neck.laterals=false", "model.fusion.neck.channels=null", "model.fusion.channels=null"], [
+        "model.fusion.neck: without laterals the fused levels enter the two-way FPN as they are, so they need one width; "
+        "got level 0: 48, level 1: 72, level 2: 96 (set in --set model.fusion.neck.channels=null)\n"
         "  hint: set model.fusion.neck.laterals: true, or a fixed width model.fusion.channels"]),
     ("demo_cpu.yaml", ["model.lidar_backbone.num_classes=7"], [
         "model.lidar_backbone.num_classes: 7 classes, but the lidar backbone trains on the point labels' 20 "
@@ -169,3 +183,15 @@ def test_late_fusion_plans_in_either_order_on_the_finest_grid() -> None:
     assert lidar.primary == FeatureSpec(camera.channels, (2, 8)) and lidar.grid_stride == (2, 8)
     alone = validate_recipe(load_recipe(RECIPES / "demo_late_fusion.yaml"))
     assert alone.late[0].grid_stride == (1, 1) and alone.classifier_input.stride == (1, 1)
+
+
+def test_the_necks_width_is_its_own_or_the_finest_levels_and_one_shared_width_needs_no_laterals() -> None:
+    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["model.fusion.neck.channels=null"]))
+    assert plan.neck_channels == plan.levels[0].channels == 48 and plan.levels[1].channels == 72
+    assert validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml")).neck_channels == 24
+    shared = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [
+        "model.fusion.neck.laterals=false", "model.fusion.channels=24", "model.fusion.neck.channels=null"]))
+    assert shared.neck_channels == 24
+    same = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [
+        "model.fusion.neck.laterals=false", "model.fusion.channels=24", "model.fusion.neck.channels=24"]))
+    assert same.neck_channels == 24
