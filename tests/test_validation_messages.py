@@ -195,3 +195,12 @@ def test_the_necks_width_is_its_own_or_the_finest_levels_and_one_shared_width_ne
     same = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [
         "model.fusion.neck.laterals=false", "model.fusion.channels=24", "model.fusion.neck.channels=24"]))
     assert same.neck_channels == 24
+
+
+def test_a_fusion_blocks_input_names_its_primary_width_and_a_tiny_width_rounds_up_to_one_channel() -> None:
+    plan = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml"))
+    assert [m.block_input.primary_channels for m in plan.levels] == [32, 48, 64]  # the lidar taps'
+    assert plan.late[0].block_input.primary_channels == 24  # the lidar decoder's final features
+    tiny = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["model.fusion.channels=null",
+                                                                    "model.fusion_module.width=0.001"]))
+    assert [m.channels for m in tiny.levels] == [1, 1, 1]
