@@ -204,3 +204,68 @@ def test_a_fusion_blocks_input_names_its_primary_width_and_a_tiny_width_rounds_u
     tiny = validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["model.fusion.channels=null",
                                                                     "model.fusion_module.width=0.001"]))
     assert [m.channels for m in tiny.levels] == [1, 1, 1]
+
+
+def _problems(recipe: str, sets: list[str]) -> list[str]:
+    with pytest.raises(RecipeError) as refused:
+        validate_recipe(load_recipe(RECIPES / recipe, sets))
+    assert str(refused.value).startswith(f"recipe {RECIPES / recipe} is invalid ("), str(refused.value)
+    return [str(p) for p in refused.value.problems]
+
+
+def test_the_camera_label_checks_name_their_source() -> None:
+    from pyfu_registry.data import label_config
+
+    assert _problems("demo_cpu.yaml", ["data.camera_root=/nonexistent/kitti", "model.camera_backbone.num_classes=7"]) == [
+        "model.camera_backbone.num_classes: the camera backbone would predict 7 classes, but the camera stage trains "
+        "on the camera labels of data.camera_root (KITTI semantic), which have 20 (ignore class included) "
+        "(set in --set model.camera_backbone.num_classes=7)\n  hint: set model.camera_backbone.num_classes: 20"]
+    resources = Path(label_config.__file__).parent / "resources"
+    assert _problems("demo_cpu.yaml", ["data.label_config=nosuch"]) == [
+        f"data.label_config: the camera stage's label set cannot be read: {resources / 'nosuch.yaml'}: label "
+        "configuration not found (set in --set data.label_config=nosuch)"]
+    # without a camera stage (the camera trains inside the fusion stage) its classes are not the camera labels'
+    validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", [
+        "model.camera_backbone.num_classes=7",
+        "train.stages=[{name: lidar, iterations: 1}, {name: fusion, iterations: 1, train_camera: true}]"]))
+
+
+def test_late_fusion_alone_needs_a_camera_and_fp16_needs_cuda_on_any_cpu_device() -> None:
+    assert _problems("demo_late_fusion.yaml", ["model.camera_backbone=null"])[0] == (
+        "model.camera_backbone: missing: model.fusion and model.late_fusion fuse camera features "
+        "(set in --set model.camera_backbone=null)\n"
+        "  hint: name a camera backbone, or remove model.fusion / model.late_fusion for a lidar-only model")
+    assert _problems("demo_cpu.yaml", ["train.precision=fp16", "train.device=cpu:0"])[0].startswith(
+        "train.precision: fp16 needs a CUDA device")
+    validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["train.precision=bf16", "train.device=cpu"]))
+
+
+def test_a_plugin_whose_static_side_raises_or_breaks_its_kind_is_named_at_its_path() -> None:
+    from pyfu_plugins.fusion.brb_bb import BottleneckBasicFusion
+    from pyfu_registry.registry import Registry
+    from pyfu_registry.specs import FeatureSpec
+
+    from test_registry import plugin_module, source
+
+    class Raises(BottleneckBasicFusion):
+        name = "raises"
+
+        def output_spec(self, params, input_spec):
+            raise KeyError("width")
+
+    class Coarser(BottleneckBasicFusion):
+        name = "coarser"
+
+        def output_spec(self, params, input_spec):
+            return FeatureSpec(input_spec.out_channels, (2, 2))
+
+    registry = Registry.discover(disabled=())
+    registry.register_module(plugin_module("m_liars", Raises, Coarser), source("liars", "acme", "1.0"))
+    with pytest.raises(RecipeError) as refused:
+        validate_recipe(load_recipe(RECIPES / "demo_cpu.yaml", ["model.fusion.levels[0].block.name=raises",
+                                                                "model.fusion.levels[1].block.name=coarser"]),
+                        registry)
+    raised, coarser = refused.value.problems[:2]
+    assert (raised.path, coarser.path) == ("model.fusion.levels[0].block", "model.fusion.levels[1].block")
+    assert raised.message.startswith("acme:raises.output_spec raised KeyError: 'width'")
+    assert coarser.message.startswith("acme:coarser declares an output its kind does not allow: ")
