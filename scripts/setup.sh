@@ -26,7 +26,8 @@ if [ ! -f "$stamp" ] || [ "$(head -n1 "$stamp")" != "$digest" ] || [ ${#missing[
   spec="."
   [ ${#want[@]} -eq 0 ] || spec=".[$(IFS=,; echo "${want[*]}")]"
   echo "setup: installing pyfu-registry${want:+ with ${want[*]}} and its dependencies into .venv (first time: minutes, most of it torch)"
-  # --no-compile: byte-code is compiled on first import, for the modules used only. The filter drops
+  # --no-compile: byte-code is compiled on first import, for the modules used only (where
+  # PYTHONDONTWRITEBYTECODE is unset: scripts/test.sh unsets it for its many processes). The filter drops
   # pip's notes about configured local indexes that lack a project (pip's own status is kept).
   .venv/bin/python -m pip install --quiet --no-compile -e "$spec" 2>&1 \
     | { grep -v "is ignored: it is neither a file nor a directory" || true; }
