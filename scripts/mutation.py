@@ -34,8 +34,8 @@ TRAINING = ("tests/test_train_resume.py", "tests/test_train_stages.py", "tests/t
 # Freezing and checkpoint helpers by hand, in seconds: the mutation runs of freeze and checkpoint
 # use these (plus a few training-free tests) instead of the training tests, which train models.
 UNIT = "tests/test_unit_freeze_checkpoint.py"
-# What the built-in fusion blocks and heads build, layer by layer (no forward).
-PLUGIN_UNIT = "tests/test_unit_plugin_builds.py"
+# The fusion-block and head plugins: their layers by hand (no forward) first, then the wiring and paper tests.
+PLUGIN_TESTS = ("tests/test_unit_plugin_builds.py", "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")
 
 
 # Source folders installed under another name (pyproject.toml's package-dir): mutmut names a mutant
@@ -191,10 +191,10 @@ TARGETS: dict[str, Target] = {
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
                        ("tests/test_unit_datasets.py", "tests/test_data_datasets.py", "tests/test_transforms.py", "tests/test_data_kitti_semantic.py")),
-    "irb": Target("plugins/fusion/irb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "brb_bb": Target("plugins/fusion/brb_bb.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
-    "lidar_semantic": Target("plugins/heads/lidar_semantic.py", (PLUGIN_UNIT, "tests/test_graph_wiring.py", "tests/test_paper_fidelity.py")),
+    "irb": Target("plugins/fusion/irb.py", PLUGIN_TESTS),
+    "brb_bb": Target("plugins/fusion/brb_bb.py", PLUGIN_TESTS),
+    "pyramid_fusion": Target("plugins/heads/pyramid_fusion.py", PLUGIN_TESTS),
+    "lidar_semantic": Target("plugins/heads/lidar_semantic.py", PLUGIN_TESTS),
 }
 
 STATUS_LINE = re.compile(r"^\s+(\S+__mutmut_\d+): (.+)$")

@@ -6,9 +6,7 @@ the arguments build_dataset accepts."""
 from __future__ import annotations
 
 import json
-import struct
 import warnings
-import zlib
 from pathlib import Path
 
 import pytest
@@ -93,9 +91,10 @@ def test_empty_folders_are_an_error_only_when_nothing_was_found() -> None:
 
 
 def _png(path: Path, height: int, width: int) -> Path:
-    header = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    chunk = b"IHDR" + header
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(header)) + chunk + struct.pack(">I", zlib.crc32(chunk)))
+    import cv2
+    import numpy as np
+
+    cv2.imwrite(str(path), np.zeros((height, width), dtype=np.uint8))
     return path
 
 
