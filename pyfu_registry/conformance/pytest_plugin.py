@@ -57,20 +57,32 @@ def pytest_make_collect_report(
     report = yield
     selection = collector.config.getoption("pyfu_conformance")
     if selection and isinstance(collector, pytest.Session) and report.passed:
+        skip = _skipped_checks(collector.config)
         try:
             chosen = select_plugins(get_registry(), selection)
         except PluginError as error:
             raise pytest.UsageError(f"{OPTION}={selection}: {error}") from None
-        report.result.append(ConformanceSuite.from_parent(collector, name=SUITE, nodeid=SUITE, chosen=chosen))
+        report.result.append(ConformanceSuite.from_parent(collector, name=SUITE, nodeid=SUITE, chosen=chosen, skip=skip))
     return report
+
+
+def _skipped_checks(config: pytest.Config) -> tuple[str, ...]:
+    """The checks ``--pyfu-conformance-skip`` names; an unknown one is a usage error before anything
+    is collected (raised while collecting a plugin it would be an error per plugin, with a traceback)."""
+    skip = tuple(n.strip() for n in config.getoption("pyfu_conformance_skip").split(",") if n.strip())
+    try:
+        checks_for("lidar_backbone", skip=skip)  # checks names against every check, whatever the kind
+    except ValueError as error:
+        raise pytest.UsageError(f"{SKIP_OPTION}: {error}") from None
+    return skip
 
 
 class ConformanceSuite(pytest.Collector):
     """The selected plugins, one collector each, and one failing item per broken entry point."""
 
-    def __init__(self, *, chosen: Selection, **kwargs: Any) -> None:
+    def __init__(self, *, chosen: Selection, skip: tuple[str, ...] = (), **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.chosen = chosen
+        self.chosen, self.skip = chosen, skip
 
     def collect(self) -> list[pytest.Item | pytest.Collector]:
         nodes: list[pytest.Item | pytest.Collector] = [
@@ -98,11 +110,8 @@ class PluginChecks(pytest.Collector):
         return self._subject
 
     def collect(self) -> list[pytest.Item]:
-        skip = [n.strip() for n in self.config.getoption("pyfu_conformance_skip").split(",") if n.strip()]
-        try:
-            chosen = checks_for(self.info.kind, skip=skip)
-        except ValueError as error:
-            raise pytest.UsageError(f"{SKIP_OPTION}: {error}") from None
+        assert isinstance(self.parent, ConformanceSuite)
+        chosen = checks_for(self.info.kind, skip=self.parent.skip)
         return [ConformanceItem.from_parent(self, name=c.name, check=c) for c in chosen]
 
 
