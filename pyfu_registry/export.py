@@ -28,7 +28,9 @@ import torch
 from torch import nn
 
 from .errors import PluginError, PyfuError
-from .exportable import NotExportable, captured_output, check_module, first_useful_line, with_batch
+from .exportable import (
+    NotExportable, batch_dynamic_shapes, captured_output, check_module, first_useful_line, with_batch,
+)
 from .graph.assemble import assemble
 from .graph.guard import ContractBroken
 from .graph.modules import PyFuModel
@@ -224,11 +226,10 @@ def export_log(target: Path) -> Path:
 
 def _torch_onnx_export(module: nn.Module, args: tuple[torch.Tensor, ...], input_names: Sequence[str],
                        output_names: Sequence[str], opset: int | None, optimize: bool) -> Any:
-    batch = torch.export.Dim("batch", min=1)
     with torch.no_grad():
         return torch.onnx.export(
             module, args, dynamo=True, input_names=list(input_names), output_names=list(output_names),
-            dynamic_shapes=tuple({0: batch} for _ in args), opset_version=opset, optimize=optimize, verbose=False,
+            dynamic_shapes=batch_dynamic_shapes(args), opset_version=opset, optimize=optimize, verbose=False,
             external_data=False,
         )
 

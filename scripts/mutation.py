@@ -190,8 +190,8 @@ TARGETS: dict[str, Target] = {
     "study_ray": Target("pyfu_registry/study/ray_executor.py",
                         ("tests/test_unit_ray_driver.py", "tests/test_study_ray.py::test_the_plan_*",
                          "tests/test_study_ray.py::test_ray_options_*", "tests/test_study_ray.py::test_without_ray_*")),
-    "export": Target("pyfu_registry/export.py", ("tests/test_unit_export.py", "tests/test_export_onnx.py",
-                                                 "tests/test_guarded_writes.py::test_export_*")),
+    "export": Target("pyfu_registry/export.py", ("tests/test_unit_export.py", "tests/test_unit_export_flow.py",
+                                                 "tests/test_export_onnx.py", "tests/test_guarded_writes.py::test_export_*")),
     "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
@@ -303,11 +303,13 @@ def write_config(work: Path, target: Target, debug: bool) -> None:
     (work / "setup.cfg").write_text("\n".join(lines) + "\n")
 
 
-def mutmut(work: Path, *args: str, timeout: float | None = None) -> subprocess.CompletedProcess | None:
-    """Run mutmut in ``work``; past ``timeout`` it gets SIGINT (mutmut then stops and keeps its results)."""
+def mutmut(work: Path, *args: str, timeout: float | None = None, tests: tuple[str, ...] = ()
+           ) -> subprocess.CompletedProcess | None:
+    """Run mutmut in ``work``; past ``timeout`` it gets SIGINT (mutmut then stops and keeps its results).
+    ``tests`` (the target's patterns) set the order its tests run in (tests/conftest.py's ``PYFU_TEST_ORDER``)."""
     command = [sys.executable, "-m", "mutmut", *args]
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1"),
-           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1")}
+           "MKL_NUM_THREADS": os.environ.get("MKL_NUM_THREADS", "1"), "PYFU_TEST_ORDER": os.pathsep.join(tests)}
     process = subprocess.Popen(command, cwd=work, env=env, start_new_session=True)
     try:
         process.wait(timeout=timeout)
@@ -349,7 +351,7 @@ def run_target(name: str, target: Target, scratch: Path, budget_s: float, jobs: 
     copy_tree(work, revision)
     write_config(work, target, debug)
     start = time.monotonic()
-    mutmut(work, "run", "--max-children", str(jobs), *target.mutant_patterns(), timeout=budget_s)
+    mutmut(work, "run", "--max-children", str(jobs), *target.mutant_patterns(), timeout=budget_s, tests=target.tests)
     equivalent = load_equivalent()
     statuses = read_statuses(work, target)
     return Score(name, statuses, {m: r for m, r in equivalent.items() if m in statuses}, time.monotonic() - start,

@@ -98,6 +98,26 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.slow)
     rank = {name: i for i, name in enumerate(LONGEST_FILES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: each file keeps its order
+    _mutation_order(items)
+
+
+def _mutation_order(items: list[pytest.Item]) -> None:
+    """``PYFU_TEST_ORDER`` (set by scripts/mutation.py: a target's test patterns, ``:``-separated):
+    the tests run in that order, by-hand tests before training ones, so that under ``-x`` a killed
+    mutant costs seconds (mutmut hands its tests over sorted by name)."""
+    import os
+    from fnmatch import fnmatch
+
+    order = os.environ.get("PYFU_TEST_ORDER")
+    if not order:
+        return
+    patterns = order.split(os.pathsep)
+
+    def place(item: pytest.Item) -> int:
+        file = item.nodeid.split("::")[0]
+        return next((i for i, p in enumerate(patterns) if fnmatch(item.nodeid, p) or fnmatch(file, p)), len(patterns))
+
+    items.sort(key=place)
 
 
 @pytest.fixture
