@@ -117,18 +117,18 @@ def test_a_random_crop_is_the_window_torchs_seed_draws_and_points_outside_it_are
     config = tiny_data_config(tiny_root)
     full = FusionDataset(config, ["08"], "lidar")[0]
     torch.manual_seed(7)
-    cropped = FusionDataset(config, ["08"], "lidar", {"crop": (8, 40)})[0]
+    cropped = FusionDataset(config, ["08"], "lidar", {"crop": (6, 40)})[0]
     torch.manual_seed(7)
-    window = random_range_crop(config.range_image.height, config.range_image.width, (8, 40), datasets._rng())
-    rows, cols = slice(window.top, window.top + 8), slice(window.left, window.left + 40)
-    assert window.left > 0 or window.top > 0
+    window = random_range_crop(config.range_image.height, config.range_image.width, (6, 40), datasets._rng())
+    rows, cols = slice(window.top, window.top + 6), slice(window.left, window.left + 40)
+    assert window.left > 0 and window.top > 0
     assert torch.equal(cropped["range_image"], full["range_image"][:, rows, cols])
     assert torch.equal(cropped["range_labels"], full["range_labels"][rows, cols])
     x, y = full["proj_x"], full["proj_y"]
-    inside = (x >= window.left) & (x < window.left + 40) & (y >= window.top) & (y < window.top + 8)
+    inside = (x >= window.left) & (x < window.left + 40) & (y >= window.top) & (y < window.top + 6)
     assert inside.any() and not inside.all()
     assert torch.equal(cropped["proj_x"], (x - window.left).clamp(0, 39))
-    assert torch.equal(cropped["proj_y"], (y - window.top).clamp(0, 7))
+    assert torch.equal(cropped["proj_y"], (y - window.top).clamp(0, 5))
     assert torch.equal(cropped["point_labels"], torch.where(inside, full["point_labels"], 0))
     assert torch.equal(cropped["unproj_range"], full["unproj_range"])
     assert torch.equal(cropped["point_in_fov"], full["point_in_fov"])
@@ -263,7 +263,8 @@ def test_the_camera_data_set_names_a_missing_file_a_label_of_another_size_and_a_
     kitti = config.model_copy(update={"dataset": "semantic_kitti"})
     with pytest.raises(DataError) as refused:
         CameraDataset(kitti, "train")
-    assert str(refused.value).startswith(f"{root}: the semantic_kitti data set has no camera labels; set data.camera_root")
+    assert str(refused.value) == (f"{root}: the semantic_kitti data set has no camera labels; set data.camera_root to a "
+                                  "KITTI semantic segmentation folder for the camera stage")
 
 
 def test_the_kitti_layout_checks_name_each_file_at_fault(tmp_path) -> None:
@@ -458,3 +459,139 @@ def test_a_batch_built_in_a_worker_is_in_shared_memory_with_its_values() -> None
     assert all(b[k].is_shared() for b in batches for k in ("proj_x", "range_image"))
     here = datasets._batch_tensor((2, 3), torch.int16)
     assert here.shape == (2, 3) and here.dtype == torch.int16 and not here.is_shared()
+
+
+def test_a_camera_label_outside_the_learning_map_is_named_and_the_benchmarks_own_ids_are_not_strict(tmp_path) -> None:
+    import cv2
+
+    root = write_tiny(tmp_path / "root", scans=1, sequences=("08",))
+    paths = frame_paths(root, "08", 0)
+    raw = read_image(paths.camera_label, -1).astype(np.uint16)
+    raw[0, 0] = 5000
+    cv2.imwrite(str(paths.camera_label), raw)
+    with pytest.raises(DataError) as refused:
+        CameraDataset(tiny_data_config(root), "valid")[0]
+    assert str(refused.value).startswith(f"{paths.camera_label}: label id(s) [5000] are not in the semantic-kitti learning map")
+    from test_data_kitti_semantic import write_fixture as write_kitti_semantic
+
+    kitti = write_kitti_semantic(tmp_path / "kitti", indices=(150,), hw=(40, 70))
+    label_path = kitti / "training" / "semantic" / "000150_10.png"
+    label = read_image(label_path, -1)
+    label[0, 0] = 200  # no Cityscapes id: ignored (0) as the benchmark's tools do, not refused
+    cv2.imwrite(str(label_path), label)
+    config = DataConfig.model_validate({"dataset": "semantic_kitti", "root": str(tmp_path / "none"),
+                                        "camera_root": str(kitti), "camera_image": {"height": 48, "width": 64}})
+    dataset = CameraDataset(config, "valid")
+    assert dataset.kind == "kitti_semantic" and dataset.labels.name == "cityscapes"
+    sample = dataset[0]
+    assert sample["camera_labels"][0, :3].tolist() == [0, 1, 1] and sample["camera_labels"][40:].eq(0).all()
+    assert sample["camera_image"].shape == (3, 48, 64)  # 40 x 70 is cut and padded, not refused as too small
+
+
+def test_a_camera_sample_with_blur_alone_is_augmented(tiny_root) -> None:
+    config = tiny_data_config(tiny_root)
+    paths = frame_paths(tiny_root, "08", 0)
+    torch.manual_seed(4)
+    blurred = CameraDataset(config, "valid", {"blur": 1.0})[0]
+    torch.manual_seed(4)
+    labels = load_label_config("semantic-kitti").map_labels(read_image(paths.camera_label, -1))
+    image, labels = augment_camera(read_rgb(paths.image), labels, datasets._rng(), blur=1.0)
+    assert torch.equal(blurred["camera_image"], normalise_camera(fit_camera(image, labels, TINY_IMAGE)[0]))
+    assert not torch.equal(blurred["camera_image"], CameraDataset(config, "valid")[0]["camera_image"])
+
+
+def test_a_pngs_size_is_read_from_all_four_bytes_of_each_side_and_a_missing_one_is_named(tmp_path) -> None:
+    header = b"\x89PNG\r\n\x1a\n" + bytes([0, 0, 0, 13]) + b"IHDR"
+    (tmp_path / "huge.png").write_bytes(header + (2**24 + 5).to_bytes(4, "big") + (2**24 + 7).to_bytes(4, "big") + bytes(8))
+    assert datasets._png_size(tmp_path / "huge.png") == (2**24 + 7, 2**24 + 5)
+    with pytest.raises(DataError, match=f"^{tmp_path / 'none.png'}: camera image is missing$"):
+        datasets._png_size(tmp_path / "none.png")
+
+
+def test_camera_pixels_on_the_far_edges_are_out_of_view() -> None:
+    uv = np.array([[10.5, 1.0], [10.0, 1.0], [1.0, 4.0], [9.99, 3.99]])
+
+    def view(indices):
+        return uv, np.ones(len(uv), bool)
+
+    assert datasets._camera_pixels(view, None, (4, 10), False)[1].tolist() == [False, False, False, True]
+
+
+def test_points_without_a_camera_are_flagged_out_of_view_as_booleans() -> None:
+    proj = spherical_projection(np.array([[5.0, 0.0, 0.0]]), np.ones(1), height=4, width=8, fov_up=10.0, fov_down=-10.0)
+    assert datasets._per_point(proj, np.array([1]), None, None)["point_in_fov"].dtype == torch.bool
+
+
+def test_the_unusable_points_warning_says_what_becomes_of_them() -> None:
+    points = np.array([[np.nan, 1.0, 1.0, 0.1]], dtype=np.float32)
+    with pytest.warns(UserWarning) as caught:
+        datasets._usable(datasets._Frame(points, np.array([3]), None, None, {"scan": "a/b.bin"}))
+    assert str(caught[0].message) == ("a/b.bin: 1 of 1 point(s) have a NaN or infinite coordinate or remission; they "
+                                      "claim no range-view pixel, are ignored in training and metrics, and are "
+                                      "predicted as unlabeled (0)")
+
+
+def test_a_sample_without_augmentation_draws_nothing_from_torchs_generator(tiny_root) -> None:
+    dataset = FusionDataset(tiny_data_config(tiny_root), ["08"], "fusion")
+    torch.manual_seed(11)
+    expected = torch.rand(3)
+    torch.manual_seed(11)
+    dataset[0]
+    assert torch.equal(torch.rand(3), expected)
+
+
+def test_each_augmentation_generator_has_its_own_seed() -> None:
+    torch.manual_seed(0)
+    assert len({int(datasets._rng().integers(0, 2**62)) for _ in range(300)}) == 300
+
+
+def test_empty_scans_without_a_scan_path_are_named_by_themselves() -> None:
+    with pytest.warns(UserWarning, match="first: b$"):
+        assert datasets._without_empty_scans(["a", "b"], lambda f: f == "b", "pandaset") == ["a"]
+    with pytest.raises(DataError, match=r"\(first: a\)$"):
+        datasets._without_empty_scans(["a"], lambda f: True, "pandaset")
+
+
+def test_a_batch_built_in_a_worker_keeps_each_arrays_dtype() -> None:
+    class Typed(torch.utils.data.Dataset):
+        def __len__(self) -> int:
+            return 2
+
+        def __getitem__(self, index: int) -> dict:
+            return {"proj_x": torch.arange(index + 1), "point_in_fov": torch.ones(index + 1, dtype=torch.bool),
+                    "range_labels": torch.full((2, 2), index, dtype=torch.int64)}
+
+    (batch,) = list(DataLoader(Typed(), batch_size=2, num_workers=1, collate_fn=collate))
+    assert batch["proj_x"].dtype == torch.int64 and batch["point_in_fov"].dtype == torch.bool
+    assert batch["range_labels"].dtype == torch.int64 and batch["point_in_fov"].tolist() == [[True, False], [True, True]]
+
+
+def test_another_pandaset_camera_is_read_and_a_class_outside_the_map_is_named(tmp_path) -> None:
+    import pandas as pd
+
+    seq = write_pandaset(tmp_path)
+    (seq / "camera" / "front_camera").rename(seq / "camera" / "left_camera")
+    labels = load_label_config("pandaset")
+    fusion = datasets._PandaSetSource(tmp_path, ["001"], labels, camera=True, camera_name="left_camera")
+    assert fusion.problem(("001", 0)) is None
+    assert fusion.load(0, image=True, geometry=True).image is not None
+    assert fusion.load(0, image=False, geometry=True).camera_view is not None
+    semseg = seq / "annotations" / "semseg" / "01.pkl.gz"
+    classes = pd.read_pickle(semseg, compression="gzip")
+    classes.loc[0, "class"] = 99
+    classes.to_pickle(semseg, compression="gzip")
+    with pytest.raises(DataError, match=f"^{semseg}: label id\\(s\\) \\[99\\] are not in the pandaset learning map"):
+        fusion.load(1, image=False, geometry=False)
+
+
+def test_a_flipped_pandaset_sample_mirrors_about_its_own_forward_axis(tmp_path) -> None:
+    write_pandaset(tmp_path)
+    config = pandaset_config(tmp_path)
+    flipped = FusionDataset(config, ["001"], "lidar", {"flip": 1.0})[0]
+    frame = FusionDataset(config, ["001"], "lidar").source.load(0, image=False, geometry=True)
+    ri, geometry = config.range_image, range_view_geometry(config)
+    assert geometry["forward"] != "+x"
+    proj = flip_projection(spherical_projection(frame.points[:, :3], frame.points[:, 3], height=ri.height, width=ri.width,
+                                                fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg, **geometry),
+                           geometry["forward"])
+    assert np.array_equal(flipped["range_image"].numpy(), normalise_range_image(proj, *datasets.normalisation(config)))
