@@ -24,6 +24,7 @@ from mutation import copy_tree  # noqa: E402 - the same copy of the working tree
 
 WEAK = "tests/test_weak_spots_training.py::test_{}"
 EVAL = "tests/test_weak_spots_evaluation.py::test_{}"
+PARTS = "tests/test_unit_training_parts.py::test_{}"
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,19 @@ class Plant:
 
 
 PLANTS: dict[str, Plant] = {
+    # Issue 19: a training parameter read and then ignored, augmentation right in one path only.
+    "poly-power-ignored": Plant(
+        "pyfu_registry/train/engine.py", "PolySchedule(optimizer, max_iterations, cfg.optimizer.poly_power)",
+        "PolySchedule(optimizer, max_iterations)", (PARTS.format("the_recipes_power_and_optimizer_settings_reach_the_engine"),),
+        "the recipe's poly_power is read and then ignored (the default 0.9 schedules the rate)"),
+    "training-not-augmented": Plant(
+        "pyfu_registry/train/engine.py", '"train", stage.purpose, augment_options(cfg))', '"train", stage.purpose, None)',
+        (PARTS.format("the_stages_augmentation_reaches_its_training_batches_and_never_validation"),),
+        "the training split is built without the stage's flip and crop"),
+    "validation-augmented": Plant(
+        "pyfu_registry/train/engine.py", '"valid", stage.purpose, None)', '"valid", stage.purpose, augment_options(self.config))',
+        (PARTS.format("the_stages_augmentation_reaches_its_training_batches_and_never_validation"),),
+        "validation is flipped and cropped like training"),
     "frozen-check-off": Plant(
         "pyfu_registry/train/engine.py", "changed = [m for m, d in {**reference, **initial}.items() if now.get(m) != d]",
         "changed = []", (WEAK.format("frozen_module_that_moves_during_fusion_is_named"),),

@@ -72,6 +72,35 @@ def test_the_recipes_power_and_optimizer_settings_reach_the_engine(tiny_root, tm
         assert lr == pytest.approx(0.04 * (1 - iteration / 4) ** 3.0, abs=1e-12), iteration
 
 
+def test_the_stages_augmentation_reaches_its_training_batches_and_never_validation(tiny_root, tmp_path) -> None:
+    """A real stage run on a recording data source: the training split is built with the stage's
+    flip and crop and its batches are cropped; validation and the class-weight count get none."""
+    from pyfu_registry.data.datasets import build_dataset, collate
+    from pyfu_registry.train.data_feed import DataSource
+    from pyfu_registry.train.engine import train
+    from train_fixtures import tiny_recipe
+
+    built: list = []
+    widths: list = []
+
+    def build(config, split, purpose, augment):
+        built.append((split, purpose, augment))
+        return build_dataset(config, split, purpose, augment)
+
+    def batch(samples):
+        widths.append(samples[0]["range_image"].shape[-1])
+        return collate(samples)
+
+    stages = [{"name": "lidar", "iterations": 2, "batch_size": 2, "flip": 0.25, "crop": [8, 64], "val_every": 2,
+               "val_batches": 1, "optimizer": {"name": "sgd", "lr": 0.01}}]
+    train(tiny_recipe(tiny_root, tmp_path / "run", stages), data=DataSource(build, batch))
+    augmented = {"flip": 0.25, "crop": (8, 64), "blur": 0.0, "rotation_deg": 0.0}
+    assert ("train", "lidar", augmented) in built
+    assert [b for b in built if b[2] is not None] == [("train", "lidar", augmented)]
+    assert ("valid", "lidar", None) in built and ("train", "lidar", None) in built  # validation, class weights
+    assert 64 in widths and 128 in widths  # cropped training batches, full-width validation and counting
+
+
 def _stage_config(stage: str, **optimizer) -> StageConfig:
     return StageConfig(name=stage, iterations=1, optimizer=optimizer or {"name": "sgd", "lr": 0.1})
 
