@@ -595,3 +595,60 @@ def test_a_flipped_pandaset_sample_mirrors_about_its_own_forward_axis(tmp_path) 
                                                 fov_up=ri.fov_up_deg, fov_down=ri.fov_down_deg, **geometry),
                            geometry["forward"])
     assert np.array_equal(flipped["range_image"].numpy(), normalise_range_image(proj, *datasets.normalisation(config)))
+
+
+def test_a_training_batch_maps_the_winners_of_the_crop_from_the_first_point_on_and_mirrored(tmp_path) -> None:
+    root = write_tiny(tmp_path / "root", scans=1, sequences=("08",))
+    config = tiny_data_config(root)
+    reference = FusionDataset(config, ["08"], "fusion")[0]
+    crop = config.overlap.crop()
+    x, y = reference["proj_x"].numpy(), reference["proj_y"].numpy()
+    in_crop = (x >= crop.left) & (x < crop.left + crop.width) & (y >= crop.top) & (y < crop.top + crop.height)
+    # Point 0 becomes a point that wins a crop pixel in view: the winners' selection must keep index 0.
+    proj = _expected(config)["proj"]
+    winners = proj.index_image[crop.top:crop.top + crop.height, crop.left:crop.left + crop.width]
+    first = int(next(i for i in winners[winners >= 0] if reference["point_in_fov"][i] and in_crop[i]))
+    paths = frame_paths(root, "08", 0)
+    points, labels = read_scan(paths.scan), np.fromfile(paths.label, dtype=np.uint32)
+    order = np.r_[first, np.delete(np.arange(len(points)), first)]
+    write_scan(paths.scan, points[order])
+    labels[order].tofile(paths.label)
+    full = FusionDataset(config, ["08"], "fusion")[0]
+    batch = FusionDataset(config, ["08"], "fusion", per_point=False)[0]
+    assert full["point_in_fov"][0] and torch.equal(batch["mapping"], full["mapping"])
+    flipped_full = FusionDataset(config, ["08"], "fusion", {"flip": 1.0})[0]
+    flipped_batch = FusionDataset(config, ["08"], "fusion", {"flip": 1.0}, per_point=False)[0]
+    assert torch.equal(flipped_batch["mapping"], flipped_full["mapping"])
+    assert not torch.equal(flipped_batch["mapping"], batch["mapping"])
+
+
+def test_outside_training_a_sequence_needs_no_labels_and_keeps_its_empty_scans(tmp_path) -> None:
+    root = write_tiny(tmp_path / "root", scans=2, sequences=("00",))
+    frame_paths(root, "00", 1).scan.write_bytes(b"")
+    shutil.rmtree(root / "sequences" / "00" / "labels")
+    dataset = FusionDataset(tiny_data_config(root), ["00"], "lidar")
+    assert len(dataset) == 2 and not dataset.source.require_labels
+
+
+def test_the_data_sets_warnings_name_the_data_set(tmp_path) -> None:
+    root = write_tiny(tmp_path / "root", scans=3, sequences=("00",))
+    frame_paths(root, "00", 1).scan.write_bytes(b"")
+    frame_paths(root, "00", 1).label.write_bytes(b"")
+    truncated = frame_paths(root, "00", 2).scan
+    truncated.write_bytes(truncated.read_bytes()[:-4])
+    config = tiny_data_config(root, skip_bad_samples=True)
+    with pytest.warns(UserWarning) as caught:
+        FusionDataset(config, ["00"], "lidar", training=True)
+    messages = [str(w.message) for w in caught]
+    assert messages[0].startswith("skipped 1 bad synthetic sample(s) of 3; first: ")
+    assert messages[1] == ("skipped 1 empty scan(s) (0 points) of the synthetic training split; first: "
+                           f"{frame_paths(root, '00', 1).scan}")
+
+
+def test_a_missing_stats_file_of_the_synthetic_set_is_said_in_full(tmp_path) -> None:
+    root = write_tiny(tmp_path / "root", scans=1, sequences=("00",))
+    (root / "stats.json").unlink()
+    with pytest.warns(UserWarning) as caught:
+        datasets.normalisation(tiny_data_config(root))
+    assert str(caught[0].message) == (f"{root / 'stats.json'} is missing (an interrupted `pyfu data synth`?); "
+                                      "normalising with the SemanticKITTI constants")
