@@ -299,7 +299,10 @@ def write_config(work: Path, target: Target, debug: bool) -> None:
              "pytest_add_cli_args_test_selection ="]
     lines += [f"    {test}" for test in expand_tests(target.tests, work)]
     lines += ["pytest_add_cli_args =", "    -p", "    no:cacheprovider", "    -q",
-              "timeout_multiplier = 5.0", f"debug = {str(debug).lower()}"]
+              # A mutant's wall-clock limit is (its tests' time + constant) x multiplier: the constant
+              # covers what a forked child does first and the stats run had done already (importing
+              # matplotlib for a study's picture, a session fixture), so a timeout is a real hang.
+              "timeout_multiplier = 5.0", "timeout_constant = 15.0", f"debug = {str(debug).lower()}"]
     (work / "setup.cfg").write_text("\n".join(lines) + "\n")
 
 

@@ -15,6 +15,7 @@ import pytest
 from pyfu_registry import locks
 from pyfu_registry.errors import PyfuError
 from pyfu_registry.study import load_study, ray_executor, runner
+from pyfu_registry.study.plan import run_stage_keys
 from pyfu_registry.study.records import RunRecord, StageRecord, StudyRecord
 from pyfu_registry.study.report import format_table, summarize
 from pyfu_registry.study.runner import (
@@ -249,8 +250,10 @@ def _ray_study(study_path, tmp_path, executor, failures=(), raises=None, announc
 def test_the_ray_path_records_which_run_trained_each_shared_stage_in_study_order(study_path, tmp_path, on_ray) -> None:
     lines: list[str] = []
     record = _ray_study(study_path, tmp_path, on_ray, announce=lines.append)
+    finished = [line for line in lines if "mIoU" in line]
     executor = on_ray.made[0]
     assert executor.store == tmp_path / "store" and executor.options.cpus_per_run == 1.0
+    assert executor.announce == lines.append
     assert executor.events[0] == "connect" and executor.events[-1] == "shutdown"
     _, stage_keys, labels = executor.events[1]
     assert labels == ["lidar only seed 0", "PyFu v2 seed 0", "lidar only seed 1", "PyFu v2 seed 1"]
@@ -263,11 +266,15 @@ def test_the_ray_path_records_which_run_trained_each_shared_stage_in_study_order
     assert pyfu.wall_s == 12.0 and lidar_only.wall_s == 12.0  # evaluation + the stages it trained
     assert pyfu.stages[0].checkpoint.startswith("/store/") and pyfu.miou == 0.5 and pyfu.source == "fused"
     assert pyfu.stages[0].fingerprint == lidar_only.stages[0].fingerprint
+    recipe = load_study(study_path).variants[1].recipe(0, tmp_path / "out" / "runs" / "PyFu_v2" / "seed-0")
+    keys = [key for _, key in run_stage_keys(recipe, tmp_path / "store", "cpu")]
+    assert [s.fingerprint for s in pyfu.stages] == keys and set(keys) <= set(stage_keys)  # planned for the CPU
+    seconds = [int(re.search(r"study (\d+) s$", line).group(1)) for line in finished]
+    assert all(0 <= s < 600 for s in seconds)
     saved = json.loads((tmp_path / "out" / "study.json").read_text())
     assert saved["complete"] and [(r["variant"], r["seed"]) for r in saved["runs"]] == [
         ("lidar only", 0), ("PyFu v2", 0), ("lidar only", 1), ("PyFu v2", 1)]
     assert (tmp_path / "out" / "table.md").is_file()
-    finished = [line for line in lines if "mIoU" in line]
     assert finished[0].startswith(f"PyFu v2 seed 1: mIoU 50.0 {MIOU_AREA} (fused; lidar reused, camera reused, fusion trained), study ")
     assert len(finished) == 4
 
@@ -302,3 +309,32 @@ def test_the_ray_path_needs_an_absolute_store_and_skips_finished_runs(study_path
     record.write(tmp_path / "out" / "study.json")
     _ray_study(study_path, tmp_path, on_ray)
     assert len(on_ray.made) == 1  # every run finished: no cluster is joined
+
+
+def test_the_ray_path_shows_one_bar_of_the_studys_runs_and_plans_for_the_first_runs_device(
+        study_path, tmp_path, on_ray, capsys) -> None:
+    _ray_study(study_path, tmp_path, on_ray)
+    bar = capsys.readouterr().err
+    assert "study tiny_study: 100%" in bar and "4/4" in bar and "5/4" not in bar
+    mixed = write_tiny_study(tmp_path / "mixed", Path(load_study(study_path).variants[0].recipe(0, tmp_path).data.root),
+                             seeds=(0,), variants={"lidar only": {"recipe": "lidar_only.yaml"},
+                                                   "PyFu v2": {"set": {"train.device": "cuda"}}})
+    record = _ray_study(mixed, tmp_path / "m", on_ray)
+    pyfu = load_study(mixed).variants[1].recipe(0, tmp_path / "m" / "out" / "runs" / "PyFu_v2" / "seed-0")
+    keys = [key for _, key in run_stage_keys(pyfu, tmp_path / "m" / "store", "cpu")]
+    assert [s.fingerprint for s in record.runs[1].stages] == keys  # the first run's device (auto, no GPU): the CPU
+
+
+def test_a_cluster_that_cannot_be_joined_is_the_error_and_it_is_still_shut_down(study_path, tmp_path, on_ray) -> None:
+    original = on_ray.connect
+
+    def refuse(self):
+        raise PyfuError("cannot reach the Ray cluster at auto: no GCS")
+
+    on_ray.connect = refuse
+    try:
+        with pytest.raises(PyfuError, match="^cannot reach the Ray cluster at auto: no GCS$"):
+            _ray_study(study_path, tmp_path, on_ray)
+    finally:
+        on_ray.connect = original
+    assert on_ray.made[0].events == ["shutdown"]
