@@ -302,7 +302,11 @@ def write_config(work: Path, target: Target, debug: bool) -> None:
               # A mutant's wall-clock limit is (its tests' time + constant) x multiplier: the constant
               # covers what a forked child does first and the stats run had done already (importing
               # matplotlib for a study's picture, a session fixture), so a timeout is a real hang.
-              "timeout_multiplier = 5.0", "timeout_constant = 15.0", f"debug = {str(debug).lower()}"]
+              "timeout_multiplier = 5.0", "timeout_constant = 15.0",
+              # Each mutant's worker forks from a server that only imported and collected: forked
+              # from mutmut's own process (which ran the whole suite for its stats, torch threads
+              # and all), workers hung on a lock inherited locked, and every hang read as a kill.
+              "process_isolation = forkserver", f"debug = {str(debug).lower()}"]
     (work / "setup.cfg").write_text("\n".join(lines) + "\n")
 
 
