@@ -14,6 +14,7 @@ import pytest
 
 from pyfu_registry import locks
 from pyfu_registry.errors import PyfuError
+from pyfu_registry.recipe.plugin_ref import PluginRef
 from pyfu_registry.study import load_study, ray_executor, runner
 from pyfu_registry.study.plan import run_stage_keys
 from pyfu_registry.study.records import RunRecord, StageRecord, StudyRecord
@@ -120,6 +121,27 @@ def test_a_local_study_trains_each_run_in_seed_order_and_records_each_at_once(st
     assert re.fullmatch(rf"2/4 PyFu v2 seed 0: mIoU 15\.0 {re.escape(MIOU_AREA)} \(fused; lidar reused, camera trained, "
                         r"fusion trained\) in \d+ s, study \d+ s", done[1]), done[1]
     assert done[2].startswith(f"3/4 lidar only seed 1: mIoU 20.0 {MIOU_AREA} (lidar; lidar trained) in ")
+    assert all(int(n) < 600 for line in done for n in re.findall(r"(\d+) s", line))  # seconds, not a clock reading
+    assert all(0 <= r.wall_s < 600 for r in record.runs)
+
+
+def test_the_study_folder_is_locked_by_name_and_the_picture_is_titled_with_the_study(
+        study_path, stand_in, tmp_path, monkeypatch) -> None:
+    from contextlib import contextmanager
+
+    held, drawn = [], []
+    real_lock, real_plot = locks.folder_lock, runner.plot_study
+
+    @contextmanager
+    def lock(folder, what="output folder", **options):
+        held.append((Path(folder), what))
+        with real_lock(folder, what, **options):
+            yield folder
+
+    monkeypatch.setattr(locks, "folder_lock", lock)
+    monkeypatch.setattr(runner, "plot_study", lambda name, *args: drawn.append(name) or real_plot(name, *args))
+    run_study(load_study(study_path, seeds=[0]), tmp_path / "out", announce=lambda _: None)
+    assert held == [(tmp_path / "out", "study folder (--out)")] and drawn == ["tiny_study"]
 
 
 def test_a_rerun_keeps_finished_runs_and_trains_a_run_whose_checkpoint_is_gone(study_path, stand_in, tmp_path) -> None:
@@ -157,6 +179,13 @@ def test_the_recipe_digest_leaves_out_where_and_how_loudly_a_run_goes(study_path
         "out_dir": str(tmp_path / "b"), "progress": not recipe.train.progress, "log_every": 7, "loggers": []})})
     assert recipe_sha256(quiet) == digest
     assert recipe.train.out_dir == str(tmp_path / "a")  # the recipe itself is left as it was
+    logged = recipe.model_copy(update={"train": recipe.train.model_copy(update={"loggers": [PluginRef(name="mlflow")]})})
+    assert recipe_sha256(logged) == digest
+    backbone = recipe.model.lidar_backbone
+    reordered = recipe.model_copy(update={"model": recipe.model.model_copy(update={"lidar_backbone": backbone.model_copy(
+        update={"params": dict(reversed(list(backbone.params.items())))})})})
+    assert len(backbone.params) > 1 and list(reordered.model.lidar_backbone.params) != list(backbone.params)
+    assert recipe_sha256(reordered) == digest  # the same recipe written in another key order
     seed = recipe.model_copy(update={"train": recipe.train.model_copy(update={"seed": 9})})
     assert recipe_sha256(seed) != digest
     other = load_study(study_path, sets=["train.stages[0].optimizer.lr=0.004"]).variants[1].recipe(0, tmp_path / "a")
@@ -164,7 +193,8 @@ def test_the_recipe_digest_leaves_out_where_and_how_loudly_a_run_goes(study_path
 
 
 @pytest.mark.parametrize("name, folder", [("PFB+PFH 2xIRB", "PFB+PFH_2xIRB"), ("lidar only", "lidar_only"),
-                                          (" a/b ", "a_b"), ("v1.2-x_y", "v1.2-x_y"), ("///", "variant"), ("", "variant")])
+                                          (" a/b ", "a_b"), ("v1.2-x_y", "v1.2-x_y"), ("///", "variant"), ("", "variant"),
+                                          ("XL model X", "XL_model_X"), ("XX", "XX")])
 def test_a_variant_name_becomes_a_folder_name(name, folder) -> None:
     assert slug(name) == folder
 
@@ -315,7 +345,7 @@ def test_the_ray_path_shows_one_bar_of_the_studys_runs_and_plans_for_the_first_r
         study_path, tmp_path, on_ray, capsys) -> None:
     _ray_study(study_path, tmp_path, on_ray)
     bar = capsys.readouterr().err
-    assert "study tiny_study: 100%" in bar and "4/4" in bar and "5/4" not in bar
+    assert "study tiny_study: 100%" in bar and "4/4" in bar and "5/4" not in bar and "run/s" in bar
     mixed = write_tiny_study(tmp_path / "mixed", Path(load_study(study_path).variants[0].recipe(0, tmp_path).data.root),
                              seeds=(0,), variants={"lidar only": {"recipe": "lidar_only.yaml"},
                                                    "PyFu v2": {"set": {"train.device": "cuda"}}})
@@ -338,3 +368,13 @@ def test_a_cluster_that_cannot_be_joined_is_the_error_and_it_is_still_shut_down(
     finally:
         on_ray.connect = original
     assert on_ray.made[0].events == ["shutdown"]
+
+
+def test_the_ray_path_keeps_runs_of_variants_no_longer_in_the_study_ahead_of_its_own(study_path, tmp_path, on_ray) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    old = RunRecord("dropped", 0, [StageRecord("lidar", "f", False, str(tmp_path / "gone.pt"))], 0.3, {}, "lidar", "s", 1.0)
+    StudyRecord("tiny_study", str(study_path), [0], ["dropped"], str(tmp_path / "store"), [old]).write(out / "study.json")
+    record = _ray_study(study_path, tmp_path, on_ray)
+    assert [(r.variant, r.seed) for r in record.runs] == [
+        ("dropped", 0), ("lidar only", 0), ("PyFu v2", 0), ("lidar only", 1), ("PyFu v2", 1)]
