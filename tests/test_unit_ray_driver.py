@@ -302,12 +302,14 @@ def test_the_task_bodies_train_one_stage_quietly_and_evaluate_the_last(plan, mon
 
     monkeypatch.setattr(engine, "train", train)
     threads = torch.get_num_threads()
+    loud = node.recipe.model_copy(update={"train": node.recipe.train.model_copy(update={"progress": True})})
     try:
-        value = ray_executor.train_stage_task(node.recipe, "camera", "/s", 1.0, node.label, 2, {"upstream": 1})
+        value = ray_executor.train_stage_task(loud, "camera", "/s", 1.0, node.label, 2, {"upstream": 1})
         assert seen == {"progress": False, "stages": ["camera"], "store": "/s", "threads": 1}
         assert {k: value[k] for k in ("name", "fingerprint", "checkpoint", "reused")} == {
             "name": "camera", "fingerprint": "abc", "checkpoint": "/s/c.pt", "reused": True}
-        assert value["worker"] == ray_executor.worker_name() and value["seconds"] >= 0
+        assert value["worker"] == ray_executor.worker_name() and 0 <= value["seconds"] < 600
+        assert loud.train.progress is True  # the task's quiet copy leaves the recipe as it was
         assert capsys.readouterr().err == f"[study] start {node.label} on {ray_executor.worker_name()} (attempt 2)\n"
         Result.complete, Result.iterations = False, 2
         with pytest.raises(PyfuError, match="^" + re.escape(f"{node.label}: stopped at iteration 2 of 4") + "$"):
@@ -316,14 +318,16 @@ def test_the_task_bodies_train_one_stage_quietly_and_evaluate_the_last(plan, mon
         capsys.readouterr()
 
         def fake_evaluate(recipe, checkpoint):
-            seen.update(evaluated=checkpoint, threads=torch.get_num_threads())
+            seen.update(evaluated=checkpoint, recipe=recipe, threads=torch.get_num_threads())
             return {"fused": 1, "lidar": 2, "camera": 3}
 
         monkeypatch.setattr(evaluate, "evaluate", fake_evaluate)
         run = runs[1]
-        value = ray_executor.evaluate_run_task(run.recipe, 0.5, run.label, 1, {"checkpoint": "a"}, {"checkpoint": "b"})
-        assert seen["evaluated"] == "b" and seen["threads"] == 1
-        assert value["report"] == {"fused": 1, "lidar": 2} and value["stages"] == [{"checkpoint": "a"}, {"checkpoint": "b"}]
+        stage_values = [{"checkpoint": "a"}, {"checkpoint": "b"}, {"checkpoint": "c"}]
+        value = ray_executor.evaluate_run_task(run.recipe, 0.5, run.label, 1, *stage_values)
+        assert seen["evaluated"] == "c" and seen["recipe"] is run.recipe and seen["threads"] == 1
+        assert value["report"] == {"fused": 1, "lidar": 2} and value["stages"] == stage_values
+        assert value["worker"] == ray_executor.worker_name() and 0 <= value["seconds"] < 600
         assert capsys.readouterr().err == f"[study] start evaluation of {run.label} on {ray_executor.worker_name()} (attempt 1)\n"
     finally:
         torch.set_num_threads(threads)
