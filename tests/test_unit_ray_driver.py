@@ -39,7 +39,8 @@ class _Ref:
 
 class _Remote:
     def __init__(self, fake: _Ray, function) -> None:
-        self.fake, self.kind = fake, "stage" if function is ray_executor.train_stage_task else "evaluation"
+        kinds = {ray_executor.train_stage_task: "stage", ray_executor.evaluate_run_task: "evaluation"}
+        self.fake, self.kind = fake, kinds[function]  # only the two task bodies are ever remote
 
     def options(self, **options) -> _Remote:
         self.fake.options[self.kind] = options
@@ -340,3 +341,55 @@ def test_without_ray_installed_the_executor_names_the_install_line(monkeypatch) 
     with pytest.raises(PyfuError) as refused:
         ray_executor.require_ray()
     assert str(refused.value) == f"--executor ray needs Ray, which is not installed; {ray_executor.INSTALL}"
+
+
+@pytest.mark.parametrize("resources, cpus, gpus, refused", [
+    ({"CPU": 1.5}, 1.5, 0.0, False),   # exactly what the cluster has is enough
+    ({}, 1.0, 0.0, True),              # a cluster without CPUs
+    ({"CPU": 4.0}, 1.0, 0.5, True),    # a GPU asked of a cluster without one
+    ({"CPU": 4.0, "GPU": 1.0}, 1.0, 1.0, False),
+])
+def test_the_resources_per_run_must_fit_the_cluster(resources, cpus, gpus, refused, monkeypatch) -> None:
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    fake = _Ray()
+    fake.resources = resources
+    lines: list[str] = []
+    driver = RayStudy(RayOptions(cpus_per_run=cpus, gpus_per_run=gpus), Path("/s"), lines.append)
+    driver.ray = fake
+    if refused:
+        with pytest.raises(PyfuError, match=r"exceed what the Ray cluster has"):
+            driver.connect()
+    else:
+        driver.connect()
+    shown = f"{resources.get('CPU', 0):g} CPU(s), {resources.get('GPU', 0):g} GPU(s)"
+    assert lines == [f"ray: a local cluster with {shown}; {cpus:g} CPU(s) and {gpus:g} GPU(s) per run"]
+
+
+def test_a_refused_address_names_the_systems_reason_and_a_host_with_colons_keeps_them(monkeypatch) -> None:
+    closed = socket.socket()
+    closed.bind(("127.0.0.1", 0))
+    port = closed.getsockname()[1]
+    closed.close()
+    with pytest.raises(PyfuError) as refused:
+        check_reachable(f"127.0.0.1:{port}", timeout_s=2.0)
+    assert f"(--address or RAY_ADDRESS): Connection refused; start one" in str(refused.value)
+    with pytest.raises(PyfuError, match="^cannot reach the Ray cluster at no-such-host.invalid:1:2 "):
+        check_reachable("no-such-host.invalid:1:2", timeout_s=2.0)  # host "no-such-host.invalid:1", port 2
+
+
+def test_only_a_ray_task_error_is_read_for_its_cause() -> None:
+    class Wrapped(Exception):
+        cause = ValueError("inner")
+
+    assert failure_reason(ray, Wrapped("outer")) == "Wrapped: outer"
+
+
+def test_a_dependant_seen_failing_first_does_not_break_the_final_failure(plan) -> None:
+    stages, runs = plan
+    fusion = _label(stages, "fusion", 0)
+    boom = _task_error(ValueError("boom"))
+    fake = _Ray(fails={(fusion, attempt): boom for attempt in (1, 2)}, last_first=True)
+    driver, lines = _driver(fake, retries=1)
+    handed: list = []
+    assert driver.run(stages, runs, lambda run, value: handed.append(run.label)) == [f"{fusion}: ValueError: boom"]
+    assert sorted(handed) == ["PyFu seed 1", "lidar only seed 0", "lidar only seed 1"]
