@@ -40,6 +40,21 @@ class Fussy(FusionBlock[PluginParams]):
         return nn.Identity()
 
 
+class Brittle(FusionBlock[PluginParams]):
+    """Its parameters cannot even be parsed: not a PluginError, a crash of the plugin's own code."""
+    name = "brittle"
+
+    def parse_params(self, raw):
+        raise RuntimeError("parse_params crashed")
+
+    def build(self, params, input_spec):
+        return nn.Identity()
+
+
+def _raises_inside(subject):
+    raise RuntimeError("inner trouble")
+
+
 def _info(plugin):
     return PluginInfo("fusion_block", plugin.name, plugin, "mine", "1.0", "conftest")
 
@@ -62,15 +77,20 @@ def pytest_configure(config):
     def select(registry, text):
         if text == "bad":
             raise pytest_plugin.PluginError("no plugin named 'bad'")
+        if text == "brittle":
+            return Selection((_info(Brittle()), shrinking), ())
         return selection
 
     pytest_plugin.select_plugins = select
     checks.CHECKS["always_skips"] = checks.Check("always_skips", "skips", _skips, ("fusion_block",))
+    if config.getoption("pyfu_conformance") == "brittle":
+        checks.CHECKS["raises_inside"] = checks.Check("raises_inside", "never raises", _raises_inside, ("fusion_block",))
 
 
 def pytest_unconfigure(config):
     pytest_plugin.select_plugins = _saved["select"]
     checks.CHECKS.pop("always_skips", None)
+    checks.CHECKS.pop("raises_inside", None)
 '''
 
 
@@ -180,3 +200,32 @@ def test_the_fixture_returns_the_report_or_fails_with_it_and_no_traceback(pytest
 def test_a_plugin_class_without_a_source_file_is_reported_as_unknown() -> None:
     assert pytest_plugin._source(int) == "<unknown>"
     assert pytest_plugin._source(pytest_plugin.ConformanceItem) == Path(pytest_plugin.__file__)
+
+
+def test_a_check_that_raises_shows_its_message_then_the_traceback_and_a_crash_of_the_plugin_is_pytests_own(session) -> None:
+    result = session.runpytest("-p", "no:cacheprovider", "--pyfu-conformance=brittle", "-k",
+                               "shrinking and raises_inside or brittle and static_spec")
+    result.assert_outcomes(failed=2, deselected=result.parseoutcomes()["deselected"])
+    lines = result.outlines
+    raised = next(i for i, line in enumerate(lines) if "never raises: raised RuntimeError: inner trouble" in line)
+    assert lines[raised + 1] == "Traceback (most recent call last):"
+    text = "\n".join(lines)
+    assert "RuntimeError: parse_params crashed" in text and "broke" not in text.split("brittle")[-1].split("\n")[0]
+
+
+def test_the_options_and_their_help_are_listed_under_their_own_group(pytester: pytest.Pytester) -> None:
+    text = " ".join(" ".join(pytester.runpytest("--help").outlines).split())
+    assert "pyfu plugin conformance: --pyfu-conformance=SELECTION run the pyfu conformance checks, one test per (plugin, " \
+           "check), on 'all' installed plugins, on the plugins of comma-separated distributions, or on plugin names / " \
+           "dist:name --pyfu-conformance-skip=CHECKS comma-separated conformance checks to leave out, e.g. 'export' " \
+           "(the slowest)" in text
+
+
+def test_a_reported_item_points_at_the_plugins_source_file(session) -> None:
+    import xml.etree.ElementTree as ElementTree
+
+    session.runpytest("-p", "no:cacheprovider", "--pyfu-conformance=mine", "-k", "shrinking and static_spec or unique_name",
+                      "--junitxml=report.xml", "-o", "junit_family=xunit1")
+    cases = {case.get("name"): case.get("file") for case in ElementTree.parse(session.path / "report.xml").iter("testcase")}
+    assert cases["static_spec"] == "conftest.py" and cases["mine:shrinking[unique_name]"] == "conftest.py"
+
