@@ -81,6 +81,7 @@ QUICK_LEAVES_OUT = (
     "tests/test_paper_pfb_head.py::test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths[semantic_kitti_pfb_irb1]",
     "tests/test_paper_pfb_head.py::test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths[pandaset_pfb",
     "tests/test_data_digest.py::test_a_data_set_regenerated_in_place_is_retrained_not_reused",
+    "tests/test_unit_export_flow.py::test_a_checkpoint_without_the_fusion_network_",  # trains; export's own stays
     *(f"tests/test_timm_backbones.py::test_timm_models_pass_the_conformance_suite[{case}]"
       for case in ("timm_camera-mobilenetv3_small_050", "timm_camera-convnext_atto", "timm_rv-resnet18",
                    "timm_rv-mobilenetv3_small_050")),

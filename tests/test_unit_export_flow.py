@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from pyfu_registry import export
-from pyfu_registry.errors import DataError, PluginError
+from pyfu_registry.errors import DataError, PluginError, PyfuError
 from pyfu_registry.export import EXPORT_PHASES, ExportError, ExportGraph, TensorInfo, example_inputs, export_onnx
 from pyfu_registry.exportable import NotExportable
 from pyfu_registry.graph import validate_recipe
@@ -141,17 +141,21 @@ def test_a_named_failure_of_the_check_keeps_its_kind_and_gets_the_log(recipe, tm
     assert not (tmp_path / "m.onnx").exists()
 
 
-def _checking(monkeypatch, failing: str | None, other_error: bool = False) -> list:
+def _checking(monkeypatch, failing: str | None, other_error: bool = False, other: str | None = None) -> list:
     """``check_module`` stand-in: records each module it is given (by path) with the inputs' batch
     sizes; the module at ``failing`` is not exportable (or fails for another reason)."""
     seen: list = []
+    _checking.other = other
 
     def batch(args) -> int:
         first = args[0]
         return (first[0] if isinstance(first, (list, tuple)) else first).shape[0]  # a head takes a list
 
     def check(module, args, check_args, runtime):
+        assert runtime is _checking.runtime  # the export's onnxruntime, not another
         seen.append((module, batch(args), batch(check_args)))
+        if module is _checking.modules.get(_checking.other):
+            raise ValueError("this one fails alone for another reason")
         if module is _checking.modules.get(failing):
             raise ValueError("its forward fails alone") if other_error else NotExportable("export", "aten.cummax has no ONNX")
         return 0.0
@@ -161,7 +165,8 @@ def _checking(monkeypatch, failing: str | None, other_error: bool = False) -> li
 
 
 def test_an_exporter_failure_is_traced_to_the_plugin_module_that_cannot_be_exported(recipe, tmp_path, monkeypatch) -> None:
-    _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
+    fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
+    _checking.runtime = fake.runtime
     plan = validate_recipe(recipe)
     model = assemble(plan)
     monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
@@ -183,6 +188,7 @@ def test_an_exporter_failure_is_traced_to_the_plugin_module_that_cannot_be_expor
 def test_a_failure_no_plugin_explains_is_the_core_modules_and_a_lidar_export_checks_the_lidar_alone(
         recipe, tmp_path, monkeypatch) -> None:
     fake = _Exporter(monkeypatch, check_error=RuntimeError("[ONNXRuntimeError] : 2 : INVALID_ARGUMENT : Got 2 Expected 1"))
+    _checking.runtime = fake.runtime
     plan = validate_recipe(recipe)
     model = assemble(plan)
     monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
@@ -223,3 +229,53 @@ def test_random_weights_need_no_checkpoint_and_the_model_is_in_eval_mode(recipe)
     plan, model, weights = export.load_model(recipe, None, on_load=lambda: called.append(1))
     assert weights == "random" and not model.training and called == []
     assert plan.lidar.info.name == "small_rv"
+
+
+def test_the_search_goes_past_a_module_never_called_and_one_that_fails_alone_for_another_reason(
+        recipe, tmp_path, monkeypatch) -> None:
+    fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
+    _checking.runtime = fake.runtime
+    plan = validate_recipe(recipe)
+    model = assemble(plan)
+    model.add_module("spare", torch.nn.Identity())  # a module no forward calls
+    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
+    real = export.plugin_modules(plan, model)
+    monkeypatch.setattr(export, "plugin_modules", lambda p, m: [("spare", plan.lidar), *real])
+    _checking.modules = {path: model.get_submodule(path) for path, _ in [("spare", None), *real]}
+    _checking(monkeypatch, "fusion_network.head", other="camera_backbone")
+    with pytest.raises(PluginError, match=f"^head plugin {plan.head.info.qualified_name!r}"):
+        export_onnx(recipe, tmp_path / "m.onnx")
+
+
+def test_an_output_without_elements_differs_by_nothing(tmp_path) -> None:
+    import numpy as np
+
+    class Empty(torch.nn.Module):
+        def forward(self, x):
+            return (x[:, :0], x)
+
+    class Runtime:
+        def SessionOptions(self):  # noqa: N802 - onnxruntime's name
+            return SimpleNamespace()
+
+        def InferenceSession(self, *args, **kwargs):  # noqa: N802
+            return SimpleNamespace(run=lambda names, feeds: [np.zeros((2, 0), np.float32), np.ones((2, 3), np.float32)])
+
+    assert export.max_abs_difference(Runtime(), tmp_path / "m.onnx", Empty(), {"x": torch.ones(2, 3)}) == 0.0
+
+
+def test_a_checkpoint_without_the_fusion_network_is_refused_unless_only_the_lidar_is_wanted(trained_run) -> None:
+    recipe, _, results = trained_run
+    lidar = str(results[0].checkpoint)
+    with pytest.raises(ExportError, match="no trained fusion network to export"):
+        export.load_model(recipe, lidar)
+    called: list = []
+    plan, model, weights = export.load_model(recipe, lidar, need_fusion=False, on_load=lambda: called.append(1))
+    assert weights == lidar and called == [1] and not model.training
+    overlap = recipe.data.overlap
+    moved = recipe.model_copy(update={"data": recipe.data.model_copy(update={"overlap": overlap.model_copy(
+        update={"left": overlap.left + 2})})})  # the same weights fit, the geometry differs
+    fused = str(results[-1].checkpoint)
+    with pytest.raises(PyfuError, match="was trained with another model or data geometry"):
+        export.load_model(moved, fused)
+    assert export.load_model(moved, fused, accept_recipe_change=True)[2] == fused
