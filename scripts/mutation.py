@@ -190,8 +190,11 @@ TARGETS: dict[str, Target] = {
     "study_ray": Target("pyfu_registry/study/ray_executor.py",
                         ("tests/test_unit_ray_driver.py", "tests/test_study_ray.py::test_the_plan_*",
                          "tests/test_study_ray.py::test_ray_options_*", "tests/test_study_ray.py::test_without_ray_*")),
+    # The flow on a stand-in exporter and runtime, then one real export; the other real exports
+    # (tests/test_export_onnx.py, half a minute each) are left out: every survivor ran them.
     "export": Target("pyfu_registry/export.py", ("tests/test_unit_export.py", "tests/test_unit_export_flow.py",
-                                                 "tests/test_export_onnx.py", "tests/test_guarded_writes.py::test_export_*")),
+                                                 "tests/test_export_onnx.py::test_cli_no_camera_json",
+                                                 "tests/test_guarded_writes.py::test_export_*")),
     "spec_cache": Target("pyfu_registry/spec_cache.py", ("tests/test_spec_cache.py",)),
     "transforms": Target("pyfu_registry/data/transforms.py", ("tests/test_transforms.py", "tests/test_unit_transforms.py")),
     "datasets": Target("pyfu_registry/data/datasets.py",
