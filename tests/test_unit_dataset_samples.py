@@ -652,3 +652,10 @@ def test_a_missing_stats_file_of_the_synthetic_set_is_said_in_full(tmp_path) -> 
         datasets.normalisation(tiny_data_config(root))
     assert str(caught[0].message) == (f"{root / 'stats.json'} is missing (an interrupted `pyfu data synth`?); "
                                       "normalising with the SemanticKITTI constants")
+
+
+def test_a_batch_tensor_made_in_a_worker_is_shared_memory_of_its_dtype(monkeypatch) -> None:
+    monkeypatch.setattr(torch.utils.data, "get_worker_info", lambda: object())  # as inside a DataLoader worker
+    made = datasets._batch_tensor((2, 3), torch.int64)
+    assert made.dtype == torch.int64 and made.shape == (2, 3) and made.is_shared()
+    assert made.untyped_storage().nbytes() == 2 * 3 * 8
