@@ -279,3 +279,53 @@ def test_a_checkpoint_without_the_fusion_network_is_refused_unless_only_the_lida
     with pytest.raises(PyfuError, match="was trained with another model or data geometry"):
         export.load_model(moved, fused)
     assert export.load_model(moved, fused, accept_recipe_change=True)[2] == fused
+
+
+def test_an_export_hands_its_checkpoint_registry_and_choices_to_the_loader(recipe, tmp_path, monkeypatch) -> None:
+    _Exporter(monkeypatch)
+    real = export.load_model
+    seen: list = []
+
+    def loader(recipe_, checkpoint, registry, need_fusion, accept_recipe_change, on_load):
+        seen.append((checkpoint, registry, need_fusion, accept_recipe_change))
+        on_load()
+        return real(recipe_, None)
+
+    monkeypatch.setattr(export, "load_model", loader)
+    phases: list[str] = []
+    registry = object()
+    export_onnx(recipe, tmp_path / "a.onnx", checkpoint="trained.pt", use_camera=False, registry=registry,
+                accept_recipe_change=True, progress=phases.append)
+    export_onnx(recipe, tmp_path / "b.onnx", checkpoint="other.pt")
+    assert seen == [("trained.pt", registry, False, True), ("other.pt", None, True, False)]
+    assert phases == list(EXPORT_PHASES)  # loading the checkpoint is reported second
+
+
+def test_a_file_that_cannot_be_written_is_named_as_the_onnx_file(recipe, tmp_path, monkeypatch) -> None:
+    import errno
+
+    fake = _Exporter(monkeypatch)
+
+    def full(path, external_data):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    fake.program.save = full
+    with pytest.raises(ExportError) as failed:
+        export_onnx(recipe, tmp_path / "m.onnx", use_camera=False)
+    assert str(failed.value).startswith(f"cannot write ONNX file {tmp_path / 'm.onnx'}: ")
+    assert not (tmp_path / "m.onnx").exists()
+
+
+def test_an_exporter_failure_no_plugin_explains_names_the_exporters_own_words(recipe, tmp_path, monkeypatch) -> None:
+    fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
+    _checking.runtime = fake.runtime
+    plan = validate_recipe(recipe)
+    model = assemble(plan)
+    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
+    _checking.modules = {}
+    _checking(monkeypatch, None)
+    with pytest.raises(ExportError) as failed:
+        export_onnx(recipe, tmp_path / "m.onnx", use_camera=False)
+    assert str(failed.value).startswith("the PyFu model cannot be exported to ONNX (every plugin module exports alone; "
+                                        "the failure is in the core modules around them): ")
+    assert "deep inside the exporter" in str(failed.value)
