@@ -44,7 +44,12 @@ LONGEST_FILES = ("test_study_ray.py", "test_train_ddp.py", "test_export_onnx.py"
 QUICK_LEAVES_OUT = (
     "tests/test_study_run.py::test_two_studies_share_a_store",
     "tests/test_study_run.py::test_interrupted_study_continues_without_retraining",
-    "tests/test_study_run.py::test_progress_line_and_a_changed_variant_reruns",
+    # the tiny study of three variants x two seeds (a session fixture, 13 s): the quick tier's real
+    # study is test_progress_line_and_a_changed_variant_reruns; the runner's logic is by hand
+    # (test_unit_study_runner)
+    "tests/test_study_run.py::test_outputs_have_the_issue_format",
+    "tests/test_study_run.py::test_miou_is_the_evaluation_of_the_last_stage",
+    "tests/test_study_run.py::test_rows_of_a_seed_share_the_lidar_and_camera_stages",
     "tests/test_train_loggers.py::test_a_failing_logger_is_named_once_and_training_finishes[log_",
     "tests/test_extras.py::test_export_without_the_extra_exits_2_with_the_install_line[onnxruntime]",
     "tests/test_progress.py::test_data_overlap_on_a_terminal_counts_the_scans",
@@ -82,6 +87,18 @@ QUICK_LEAVES_OUT = (
     "tests/test_paper_pfb_head.py::test_paper_pfb_heads_fit_the_lidar_head_only_at_its_widths[pandaset_pfb",
     "tests/test_data_digest.py::test_a_data_set_regenerated_in_place_is_retrained_not_reused",
     "tests/test_unit_export_flow.py::test_a_checkpoint_without_the_fusion_network_",  # trains; export's own stays
+    # more of a kind the quick tier runs once (measured idle this stop: 2 min 34 s with them)
+    "tests/test_train_resume.py::test_resume_after_interruption_matches_uninterrupted_run",  # sigterm interrupt
+    "tests/test_smaller_faults.py::test_the_study_stop_message_names_the_real_way_to_continue",  # the same
+    "tests/test_messages_and_plan.py::test_check_plugin_prints_the_input_it_fed_a_fusion_block",  # the kit per kind
+    "tests/test_train_handover.py::test_fusion_trains_camera_from_scratch_or_from_local_weights",  # unit_handover
+    "tests/test_data_pandaset_synth.py::test_demo_pandaset_trains_and_evaluates",  # the demo trains end to end
+    "tests/test_progress.py::test_graph_on_a_terminal_shows_its_phases_and_keeps_stdout_json",
+    "tests/test_timm_backbones.py::test_timm_models_pass_the_conformance_suite[timm_camera-resnet18]",  # timm_rv's
+    "tests/test_train_store.py::test_resume_refuses_a_changed_learning_rate_naming_it",  # unit_fingerprint
+    "tests/test_locks.py::test_sigkilled_pyfu_train_leaves_a_lock_the_next_run_takes_over",
+    "tests/test_conformance.py::test_pytest_conformance_on_the_installed_distribution",  # unit_pytest_plugin
+    "tests/test_paper_pfb_head.py::test_fusion_stage_starts_head_from_lidar_head[True]",  # unit_handover
     *(f"tests/test_timm_backbones.py::test_timm_models_pass_the_conformance_suite[{case}]"
       for case in ("timm_camera-mobilenetv3_small_050", "timm_camera-convnext_atto", "timm_rv-resnet18",
                    "timm_rv-mobilenetv3_small_050")),
