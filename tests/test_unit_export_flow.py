@@ -141,66 +141,77 @@ def test_a_named_failure_of_the_check_keeps_its_kind_and_gets_the_log(recipe, tm
     assert not (tmp_path / "m.onnx").exists()
 
 
-def _checking(monkeypatch, failing: str | None, other_error: bool = False, other: str | None = None) -> list:
-    """``check_module`` stand-in: records each module it is given (by path) with the inputs' batch
-    sizes; the module at ``failing`` is not exportable (or fails for another reason)."""
-    seen: list = []
-    _checking.other = other
+class _Checking:
+    """``check_module`` stand-in on an assembled model that ``load_model`` returns: records each
+    module it is given (by path) with the inputs' batch sizes; the module at ``failing`` is not
+    exportable (or, with ``other_error``, fails for another reason), so does the one at ``other``."""
 
-    def batch(args) -> int:
+    def __init__(self, monkeypatch, recipe, runtime, *, spare: bool = False) -> None:
+        self.plan = plan = validate_recipe(recipe)
+        self.model = model = assemble(plan)
+        self.runtime, self.seen = runtime, []
+        self.failing = self.other = None
+        self.other_error = False
+        monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
+        self.order = [path for path, _ in export.plugin_modules(plan, model)]
+        if spare:  # a module no forward calls, searched first
+            model.add_module("spare", torch.nn.Identity())
+            real = export.plugin_modules(plan, model)
+            monkeypatch.setattr(export, "plugin_modules", lambda p, m: [("spare", plan.lidar), *real])
+            self.order.insert(0, "spare")
+        self.modules = {path: model.get_submodule(path) for path in self.order}
+        monkeypatch.setattr(export, "check_module", self.check)
+
+    def fail(self, failing: str | None, other_error: bool = False, other: str | None = None) -> _Checking:
+        self.failing, self.other_error, self.other = failing, other_error, other
+        return self
+
+    @staticmethod
+    def _batch(args) -> int:
         first = args[0]
         return (first[0] if isinstance(first, (list, tuple)) else first).shape[0]  # a head takes a list
 
-    def check(module, args, check_args, runtime):
-        assert runtime is _checking.runtime  # the export's onnxruntime, not another
-        seen.append((module, batch(args), batch(check_args)))
-        if module is _checking.modules.get(_checking.other):
+    def check(self, module, args, check_args, runtime) -> float:
+        assert runtime is self.runtime  # the export's onnxruntime, not another
+        self.seen.append((module, self._batch(args), self._batch(check_args)))
+        if module is self.modules.get(self.other):
             raise ValueError("this one fails alone for another reason")
-        if module is _checking.modules.get(failing):
-            raise ValueError("its forward fails alone") if other_error else NotExportable("export", "aten.cummax has no ONNX")
+        if module is self.modules.get(self.failing):
+            if self.other_error:
+                raise ValueError("its forward fails alone")
+            raise NotExportable("export", "aten.cummax has no ONNX")
         return 0.0
 
-    monkeypatch.setattr(export, "check_module", check)
-    return seen
+    def checked_paths(self) -> list[str]:
+        return [next(p for p, m in self.modules.items() if m is module) for module, _, _ in self.seen]
 
 
 def test_an_exporter_failure_is_traced_to_the_plugin_module_that_cannot_be_exported(recipe, tmp_path, monkeypatch) -> None:
     fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
-    _checking.runtime = fake.runtime
-    plan = validate_recipe(recipe)
-    model = assemble(plan)
-    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
-    _checking.modules = {path: model.get_submodule(path) for path, _ in export.plugin_modules(plan, model)}
-    seen = _checking(monkeypatch, "fusion_network.head")
+    checking = _Checking(monkeypatch, recipe, fake.runtime).fail("fusion_network.head")
     with pytest.raises(PluginError) as failed:
         export_onnx(recipe, tmp_path / "m.onnx")
-    head = plan.head
+    head = checking.plan.head
     assert str(failed.value) == (
         f"head plugin {head.info.qualified_name!r} ({head.where}) cannot be exported to ONNX: export: aten.cummax has no "
         f"ONNX (`pyfu check-plugin {head.info.qualified_name}` runs the same export check)\n"
         f"  the exporter's log: {tmp_path / 'm.onnx.log'}")
-    order = [path for path, _ in export.plugin_modules(plan, model)]
-    checked = [next(p for p, m in _checking.modules.items() if m is module) for module, _, _ in seen]
-    assert checked == order[:order.index("fusion_network.head") + 1]
-    assert all((two, three) == (2, 3) for _, two, three in seen)
+    order = checking.order
+    assert checking.checked_paths() == order[:order.index("fusion_network.head") + 1]
+    assert all((two, three) == (2, 3) for _, two, three in checking.seen)
 
 
 def test_a_failure_no_plugin_explains_is_the_core_modules_and_a_lidar_export_checks_the_lidar_alone(
         recipe, tmp_path, monkeypatch) -> None:
     fake = _Exporter(monkeypatch, check_error=RuntimeError("[ONNXRuntimeError] : 2 : INVALID_ARGUMENT : Got 2 Expected 1"))
-    _checking.runtime = fake.runtime
-    plan = validate_recipe(recipe)
-    model = assemble(plan)
-    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
-    _checking.modules = {path: model.get_submodule(path) for path, _ in export.plugin_modules(plan, model)}
-    seen = _checking(monkeypatch, "lidar_backbone", other_error=True)
+    checking = _Checking(monkeypatch, recipe, fake.runtime).fail("lidar_backbone", other_error=True)
     with pytest.raises(ExportError) as failed:
         export_onnx(recipe, tmp_path / "m.onnx", use_camera=False)
     assert str(failed.value).startswith(
         "the PyFu model cannot be exported to ONNX (every plugin module exports alone; the failure is in the core "
         "modules around them): ")
     assert "INVALID_ARGUMENT" in str(failed.value) and fake.checked
-    assert [module for module, _, _ in seen] == [model.lidar_backbone]  # without the camera only the lidar ran
+    assert [module for module, _, _ in checking.seen] == [checking.model.lidar_backbone]  # without the camera only the lidar ran
 
 
 def test_the_exporter_is_torchs_dynamo_exporter_with_a_dynamic_batch(monkeypatch) -> None:
@@ -234,16 +245,8 @@ def test_random_weights_need_no_checkpoint_and_the_model_is_in_eval_mode(recipe)
 def test_the_search_goes_past_a_module_never_called_and_one_that_fails_alone_for_another_reason(
         recipe, tmp_path, monkeypatch) -> None:
     fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
-    _checking.runtime = fake.runtime
-    plan = validate_recipe(recipe)
-    model = assemble(plan)
-    model.add_module("spare", torch.nn.Identity())  # a module no forward calls
-    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
-    real = export.plugin_modules(plan, model)
-    monkeypatch.setattr(export, "plugin_modules", lambda p, m: [("spare", plan.lidar), *real])
-    _checking.modules = {path: model.get_submodule(path) for path, _ in [("spare", None), *real]}
-    _checking(monkeypatch, "fusion_network.head", other="camera_backbone")
-    with pytest.raises(PluginError, match=f"^head plugin {plan.head.info.qualified_name!r}"):
+    checking = _Checking(monkeypatch, recipe, fake.runtime, spare=True).fail("fusion_network.head", other="camera_backbone")
+    with pytest.raises(PluginError, match=f"^head plugin {checking.plan.head.info.qualified_name!r}"):
         export_onnx(recipe, tmp_path / "m.onnx")
 
 
@@ -318,12 +321,7 @@ def test_a_file_that_cannot_be_written_is_named_as_the_onnx_file(recipe, tmp_pat
 
 def test_an_exporter_failure_no_plugin_explains_names_the_exporters_own_words(recipe, tmp_path, monkeypatch) -> None:
     fake = _Exporter(monkeypatch, export_error=RuntimeError("deep inside the exporter"))
-    _checking.runtime = fake.runtime
-    plan = validate_recipe(recipe)
-    model = assemble(plan)
-    monkeypatch.setattr(export, "load_model", lambda *a, **k: (plan, model.eval(), "random"))
-    _checking.modules = {}
-    _checking(monkeypatch, None)
+    _Checking(monkeypatch, recipe, fake.runtime)  # every plugin module exports alone
     with pytest.raises(ExportError) as failed:
         export_onnx(recipe, tmp_path / "m.onnx", use_camera=False)
     assert str(failed.value).startswith("the PyFu model cannot be exported to ONNX (every plugin module exports alone; "
