@@ -21,6 +21,7 @@ from pyfu_registry.study.plan import plan_study  # noqa: E402
 from pyfu_registry.study.ray_executor import RayOptions, RayStudy, check_reachable, failure_reason  # noqa: E402
 from pyfu_registry.study.runner import recipe_sha256  # noqa: E402
 
+from ray_fixtures import free_port  # noqa: E402
 from study_fixtures import write_tiny_study  # noqa: E402
 
 
@@ -264,10 +265,7 @@ def test_joining_a_cluster_checks_its_address_and_resources(monkeypatch) -> None
 def test_an_address_must_accept_a_connection_unless_ray_resolves_it() -> None:
     for address in ("auto", "ray://head:10001", "head", "head:port"):
         check_reachable(address)
-    closed = socket.socket()
-    closed.bind(("127.0.0.1", 0))
-    port = closed.getsockname()[1]
-    closed.close()
+    port = free_port()  # nothing listens there
     with pytest.raises(PyfuError) as refused:
         check_reachable(f"127.0.0.1:{port}", timeout_s=2.0)
     assert str(refused.value).startswith(f"cannot reach the Ray cluster at 127.0.0.1:{port} (--address or RAY_ADDRESS): ")
@@ -366,10 +364,7 @@ def test_the_resources_per_run_must_fit_the_cluster(resources, cpus, gpus, refus
 
 
 def test_a_refused_address_names_the_systems_reason_and_a_host_with_colons_keeps_them(monkeypatch) -> None:
-    closed = socket.socket()
-    closed.bind(("127.0.0.1", 0))
-    port = closed.getsockname()[1]
-    closed.close()
+    port = free_port()  # nothing listens there
     with pytest.raises(PyfuError) as refused:
         check_reachable(f"127.0.0.1:{port}", timeout_s=2.0)
     assert f"(--address or RAY_ADDRESS): Connection refused; start one" in str(refused.value)

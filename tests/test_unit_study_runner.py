@@ -228,12 +228,13 @@ class _Executor:
     """Stand-in :class:`RayStudy`: hands back the runs in reverse order with stage results, or fails."""
 
     made: list = []
+    #: What the next executors' run reports as failed, or raises (set by _ray_study).
+    failures: list[str] = []
+    raises: BaseException | None = None
 
     def __init__(self, options, store, announce) -> None:
         self.options, self.store, self.announce, self.events = options, store, announce, []
         self.ray = self
-        self.failures: list[str] = []
-        self.raises: Exception | None = None
         _Executor.made.append(self)
 
     def connect(self) -> None:
@@ -256,25 +257,15 @@ class _Executor:
 
 @pytest.fixture
 def on_ray(monkeypatch):
-    _Executor.made = []
+    _Executor.made, _Executor.failures, _Executor.raises = [], [], None
     monkeypatch.setattr(ray_executor, "RayStudy", _Executor)
     return _Executor
 
 
 def _ray_study(study_path, tmp_path, executor, failures=(), raises=None, announce=None):
-    options = ray_executor.RayOptions(cpus_per_run=1.0)
-    original = executor.__init__
-
-    def configured(self, *args):
-        original(self, *args)
-        self.failures, self.raises = list(failures), raises
-
-    executor.__init__ = configured
-    try:
-        return run_study(load_study(study_path), tmp_path / "out", announce=announce or (lambda _: None),
-                         store=tmp_path / "store", ray=options)
-    finally:
-        executor.__init__ = original
+    executor.failures, executor.raises = list(failures), raises
+    return run_study(load_study(study_path), tmp_path / "out", announce=announce or (lambda _: None),
+                     store=tmp_path / "store", ray=ray_executor.RayOptions(cpus_per_run=1.0))
 
 
 def test_the_ray_path_records_which_run_trained_each_shared_stage_in_study_order(study_path, tmp_path, on_ray) -> None:
@@ -355,18 +346,14 @@ def test_the_ray_path_shows_one_bar_of_the_studys_runs_and_plans_for_the_first_r
     assert [s.fingerprint for s in record.runs[1].stages] == keys  # the first run's device (auto, no GPU): the CPU
 
 
-def test_a_cluster_that_cannot_be_joined_is_the_error_and_it_is_still_shut_down(study_path, tmp_path, on_ray) -> None:
-    original = on_ray.connect
-
+def test_a_cluster_that_cannot_be_joined_is_the_error_and_it_is_still_shut_down(
+        study_path, tmp_path, on_ray, monkeypatch) -> None:
     def refuse(self):
         raise PyfuError("cannot reach the Ray cluster at auto: no GCS")
 
-    on_ray.connect = refuse
-    try:
-        with pytest.raises(PyfuError, match="^cannot reach the Ray cluster at auto: no GCS$"):
-            _ray_study(study_path, tmp_path, on_ray)
-    finally:
-        on_ray.connect = original
+    monkeypatch.setattr(on_ray, "connect", refuse)
+    with pytest.raises(PyfuError, match="^cannot reach the Ray cluster at auto: no GCS$"):
+        _ray_study(study_path, tmp_path, on_ray)
     assert on_ray.made[0].events == ["shutdown"]
 
 
