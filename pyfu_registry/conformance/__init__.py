@@ -29,25 +29,29 @@ from .select import select_plugins
 
 __all__ = [
     "CHECKS", "Check", "CheckResult", "CheckSkipped", "ConformanceReport", "PromiseBroken", "checks_for",
-    "make_subject", "run_checks", "select_plugins",
+    "make_subject", "require_known_checks", "run_checks", "select_plugins",
 ]
 
 PluginLike = PluginInfo | Plugin | type[Plugin]
+
+
+def require_known_checks(names: Iterable[str]) -> None:
+    """ValueError naming the first of ``names`` that is not a conformance check (in sorted order)."""
+    unknown = sorted(set(names) - set(CHECKS))
+    if unknown:
+        raise ValueError(f"unknown conformance check {unknown[0]!r}; checks are {', '.join(CHECKS)}")
 
 
 def checks_for(kind: str, names: Iterable[str] | None = None, skip: Iterable[str] = ()) -> list[Check]:
     """The checks that apply to ``kind``, in order; ``names`` picks some, ``skip`` leaves some out
     (ValueError for a name that is not a check)."""
     skipped = set(skip)
-    unknown = sorted(skipped - set(CHECKS))
-    if unknown:
-        raise ValueError(f"unknown conformance check {unknown[0]!r}; checks are {', '.join(CHECKS)}")
+    require_known_checks(skipped)
     if names is None:
         return [c for c in CHECKS.values() if c.applies_to(kind) and c.name not in skipped]
     chosen = []
     for name in names:
-        if name not in CHECKS:
-            raise ValueError(f"unknown conformance check {name!r}; checks are {', '.join(CHECKS)}")
+        require_known_checks([name])
         if not CHECKS[name].applies_to(kind):
             raise ValueError(f"check {name!r} does not apply to a {kind}")
         if name not in skipped:

@@ -22,7 +22,7 @@ import pytest
 
 from ..errors import PluginError
 from ..registry import BrokenPlugin, PluginInfo, get_registry
-from . import ConformanceReport, checks_for, make_subject, run_checks, select_plugins
+from . import ConformanceReport, checks_for, make_subject, require_known_checks, run_checks, select_plugins
 from .checks import Check, Subject
 from .select import Selection
 
@@ -71,7 +71,7 @@ def _skipped_checks(config: pytest.Config) -> tuple[str, ...]:
     is collected (raised while collecting a plugin it would be an error per plugin, with a traceback)."""
     skip = tuple(n.strip() for n in config.getoption("pyfu_conformance_skip").split(",") if n.strip())
     try:
-        checks_for("lidar_backbone", skip=skip)  # checks names against every check, whatever the kind
+        require_known_checks(skip)
     except ValueError as error:
         raise pytest.UsageError(f"{SKIP_OPTION}: {error}") from None
     return skip
